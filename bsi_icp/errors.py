@@ -1,0 +1,27 @@
+"""Errors a user can cause. The CLI prints them as one line and exits with code 2."""
+
+
+class BsiIcpError(Exception):
+    """Base of every error caused by input (files, configs, parameters)."""
+
+    exit_code = 2
+
+
+class InputError(BsiIcpError):
+    """A file or an in-memory input is missing, unreadable or malformed."""
+
+
+class ConfigError(BsiIcpError):
+    """A configuration field has a wrong name, type or value."""
+
+
+class MeshError(BsiIcpError):
+    """A mesh is empty, degenerate, of the wrong kind or inconsistent."""
+
+
+class SolverError(BsiIcpError):
+    """A solver did not report a solved problem (status named in the message)."""
+
+
+class InfeasibleError(SolverError):
+    """The requested bounds cannot be met from the current state."""

@@ -1,0 +1,1 @@
+"""Surfaces and cages: I/O, generated meshes, cages, embeddings, HKS, closest points."""

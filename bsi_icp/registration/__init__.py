@@ -1,0 +1,1 @@
+"""Non-rigid registration: alignment, correspondences, the baseline ARAP ICP and bsi-ICP."""

@@ -1,0 +1,190 @@
+"""Algorithm 2 (paper §5.1): re-choose the maximal convex pieces R_j C_γ by polar decomposition.
+
+Each round n solves the StepProblem with R_j = polar(A_j(x⁽ⁿ⁾)). Since A_j ∈ R_j C_γ for
+that R_j whenever A_j ∈ I_γ, the previous iterate is feasible in the next round, so the
+objective never increases; for arap the energy's rotations are re-chosen the same way and the
+chain f_{n+1}(x_{n+1}) ≤ f_{n+1}(x_n) ≤ f_n(x_n) holds too. Stop when
+max_j ‖A_j⁽ⁿ⁺¹⁾ − A_j⁽ⁿ⁾‖_F ≤ ε (the paper's rule) or after ``max_rounds``.
+
+Phase I (Boyd & Vandenberghe §11.4): when the first round is infeasible for the rotations of
+the initial guess, the bounds are relaxed by a scalar t (Γ_j + t, γ_j − t) and Algorithm 2
+minimizes t until t < 0, which gives a strictly feasible start.
+
+eqc (eq. 15): the τ-feasibility problem at bound k, solved by Algorithm 2; k is reset to the
+measured maximal conformal distortion until it stops decreasing.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import InfeasibleError
+from .polar import closest_rotation
+from .step import Bound, StepProblem, StepResult, pad_columns
+
+
+@dataclass
+class Alg2Result:
+    """Output of :func:`algorithm2`: the last iterate, its problem and the per-round history."""
+
+    x: np.ndarray
+    problem: StepProblem
+    history: list = field(default_factory=list)
+    converged: bool = False
+    phase1_rounds: int = 0
+    solver_state: object = None
+
+    @property
+    def objective(self) -> float:
+        return self.history[-1]["objective"] if self.history else float("nan")
+
+
+def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver, *,
+               max_rounds: int = 20, eps: float = 1e-4, ftol: float = 1e-9,
+               callback: Callable[[dict], None] | None = None, warm=None,
+               phase1: bool = True) -> Alg2Result:
+    """Run Algorithm 2 from ``x0``.
+
+    ``make_round(R)`` returns the StepProblem for rotations ``R (m, d, d)``; ``solver`` has
+    ``solve(problem, warm=None) -> StepResult`` (``result.info['warm']`` is passed on).
+    Stops when the largest Frobenius change of a block is ≤ ``eps``, when the objective
+    decreases by less than ``ftol`` relative, or after ``max_rounds``. A round whose
+    objective is larger than the previous one beyond solver tolerance is rejected and ends
+    the run (this never happens with an exact backend; it guards approximate ones).
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    probe = make_round(None)
+    A = probe.blocks(x)
+    R = closest_rotation(A)
+    history, prev_obj, converged, n_phase1 = [], None, False, 0
+    state = warm
+    for rnd in range(max_rounds):
+        prob = make_round(R)
+        t0 = time.perf_counter()
+        try:
+            res: StepResult = solver.solve(prob, warm=state)
+        except InfeasibleError:
+            if rnd > 0 or not phase1:
+                raise
+            x, n_phase1 = phase_one(prob, x, solver, make_round)
+            A = prob.blocks(x)
+            R = closest_rotation(A)
+            prob = make_round(R)
+            res = solver.solve(prob, warm=None)
+        state = res.info.get("warm")
+        obj = res.objective
+        A_new = prob.blocks(res.x)
+        change = float(np.max(np.linalg.norm(A_new - A, axis=(1, 2)))) if len(A) else 0.0
+        tol = 1e-7 * max(1.0, abs(prev_obj)) if prev_obj is not None else 0.0
+        if prev_obj is not None and obj > prev_obj + tol:
+            history.append(_entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=False))
+            break
+        x, A = res.x, A_new
+        entry = _entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=True)
+        history.append(entry)
+        if callback is not None:
+            callback(entry)
+        small_gain = prev_obj is not None and prev_obj - obj <= ftol * max(1.0, abs(prev_obj))
+        prev_obj = obj
+        R = closest_rotation(A)
+        if change <= eps or small_gain:
+            converged = True
+            break
+    final = make_round(R)
+    return Alg2Result(x, final, history, converged, n_phase1, state)
+
+
+def _entry(rnd, obj, change, res, seconds, accepted) -> dict:
+    return {"round": rnd, "objective": float(obj), "max_change": change, "backend": res.backend,
+            "iterations": int(res.iterations), "seconds": seconds, "accepted": accepted,
+            **{k: v for k, v in res.info.items() if k in ("worst_violation", "certified", "fallback")}}
+
+
+# -------------------------------------------------------------------------------- phase I
+def relax(problem: StepProblem, floor: float = -1.0) -> StepProblem:
+    """Phase-I problem: append t, bounds Γ_j + t and γ_j − t, minimize t, t ≥ floor."""
+    N = problem.N + 1
+    col = problem.N
+
+    def shift(b: Bound | None, sign: float) -> Bound | None:
+        if b is None:
+            return None
+        G = pad_columns(b.G, N) + sp.csr_matrix((sign * np.ones(len(b.idx)), (np.arange(len(b.idx)),
+                                                 np.full(len(b.idx), col))), shape=(len(b.idx), N))
+        return Bound(b.idx, sp.csr_matrix(G), b.g0)
+
+    q = np.zeros(N)
+    q[col] = 1.0
+    Ain = problem.Ain
+    row = sp.csr_matrix(([-1.0], ([0], [col])), shape=(1, N))
+    Ain = sp.vstack([pad_columns(Ain, N), row]).tocsr() if Ain is not None else row
+    bin_ = np.r_[problem.bin if problem.bin is not None else [], -floor]
+    names = dict(problem.names, t=slice(col, col + 1))
+    return StepProblem(P=sp.csc_matrix((N, N)), q=q, J=pad_columns(problem.J, N), d=problem.d,
+                       j0=problem.j0, upper=shift(problem.upper, 1.0), lower=shift(problem.lower, -1.0),
+                       R=problem.R, Aeq=pad_columns(problem.Aeq, N) if problem.Aeq is not None else None,
+                       beq=problem.beq, Ain=Ain, bin=bin_, weights=problem.weights, names=names)
+
+
+def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_rounds: int = 30,
+              margin: float = 1e-6) -> tuple[np.ndarray, int]:
+    """Find x strictly feasible for the rotations of its own polar decomposition.
+
+    Returns (x, rounds). Raises InfeasibleError naming the best t reached when t stays ≥ 0.
+    """
+    x = np.r_[x0, 0.0]
+    best = np.inf
+    for rnd in range(max_rounds):
+        R = closest_rotation(problem.blocks(x[:-1]))
+        relaxed = relax(make_round(R))
+        res = solver.solve(relaxed)
+        t = res.x[-1]
+        x = res.x
+        if t < -margin:
+            return x[:-1], rnd + 1
+        if t >= best - 1e-9 * max(1.0, abs(best)):
+            break
+        best = t
+    raise InfeasibleError(f"no map satisfies the bounds from this start: phase I stopped at "
+                          f"t = {x[-1]:.3g} > 0 (the bounds would need to be relaxed by that much); "
+                          "loosen k, move the handles less, or use soft handles")
+
+
+# ------------------------------------------------------------------------------------ eqc
+def eqc(build_at_k: Callable[[float], object], U0: np.ndarray, solver,
+        conformal: Callable[[np.ndarray], float], *, k0: float = 50.0, max_outer: int = 30,
+        rel_tol: float = 1e-4, max_rounds: int = 20, eps: float = 1e-4,
+        callback: Callable[[dict], None] | None = None) -> tuple[np.ndarray, list, Alg2Result]:
+    """Extremal quasiconformal map by the τ-feasibility loop of eq. (15).
+
+    ``build_at_k(k)`` returns a problem template for the eqc space at bound k with
+    ``round(R) -> StepProblem``, ``initial_x(U) -> x`` and ``U(x)``; ``conformal(U)`` is the
+    measured max_j σmax/σmin. Starts at k = k0; after each Algorithm 2 run that ends with
+    τ ≤ 0 sets k to the measured maximum, until it decreases by less than ``rel_tol``
+    relative. Returns (U, history of {k, tau, measured, rounds}, last Algorithm 2 result).
+    """
+    k = float(k0)
+    U = np.asarray(U0, dtype=float)
+    hist, last = [], None
+    for outer in range(max_outer):
+        tmpl = build_at_k(k)
+        res = algorithm2(tmpl.round, tmpl.initial_x(U), solver, max_rounds=max_rounds, eps=eps)
+        tau = float(res.x[res.problem.names["tau"]][0])
+        Uk = tmpl.U(res.x)
+        measured = conformal(Uk)
+        hist.append({"outer": outer, "k": k, "tau": tau, "measured": measured,
+                     "rounds": len(res.history)})
+        if callback is not None:
+            callback(hist[-1])
+        if tau > 0 and outer > 0:  # cannot happen from a feasible start; keep the last good map
+            break
+        U, last = Uk, res
+        if measured >= k * (1 - rel_tol):
+            break
+        k = measured
+    return U, hist, last

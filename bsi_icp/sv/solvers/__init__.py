@@ -1,0 +1,31 @@
+"""Backends for :class:`~bsi_icp.sv.step.StepProblem`: each has ``solve(problem, warm=None)``.
+
+``clarabel``  exact interior point, assembled directly (default exact backend)
+``cvxpy``     exact, through cvxpy with any installed conic solver (``cvxpy:SCS``, ``cvxpy:MOSEK``)
+``admm``      structured first-order solver with certified output (fast default)
+"""
+
+from __future__ import annotations
+
+from ...errors import ConfigError
+
+BACKENDS = ("admm", "clarabel", "cvxpy")
+
+
+def get_solver(name: str = "clarabel", **options):
+    """A solver object by name; ``cvxpy:SOLVER`` picks cvxpy's conic solver."""
+    base, _, sub = name.partition(":")
+    if base == "clarabel":
+        from .clarabel import ClarabelSolver
+
+        return ClarabelSolver(**options)
+    if base == "cvxpy":
+        from .cvxpy import CvxpySolver
+
+        return CvxpySolver(solver=sub or "CLARABEL", **options)
+    if base == "admm":
+        from .admm import AdmmSolver
+
+        return AdmmSolver(**options)
+    raise ConfigError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)} "
+                      "(cvxpy:SOLVER for a specific cvxpy solver)")

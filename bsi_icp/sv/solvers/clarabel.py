@@ -1,0 +1,139 @@
+"""Exact interior-point backend: a StepProblem assembled directly for ``clarabel.DefaultSolver``.
+
+Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = b,  s ∈ K.  Each LMI M(x) ⪰ 0 becomes
+s = svec(M(x)) ∈ PSDTriangleConeT, where svec stacks the upper triangle column by column with
+off-diagonal entries scaled by √2. With M(x) = C z(x) for the block's coefficient tensor C
+(:mod:`bsi_icp.sv.sets`) and z = [vec(A_j); bound_j] affine in x, the rows are
+A = −svec(C) Z and b = svec(C) z0, assembled for all blocks at once as one sparse
+block-diagonal product (no Python loop over blocks).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ...errors import InfeasibleError, SolverError
+from .. import sets
+from ..step import Bound, StepProblem, StepResult
+
+
+def svec_index(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and √2 scales of Clarabel's triangle order for an n×n matrix."""
+    rows, cols = [], []
+    for j in range(n):
+        for i in range(j + 1):
+            rows.append(i)
+            cols.append(j)
+    rows, cols = np.array(rows), np.array(cols)
+    return rows, cols, np.where(rows == cols, 1.0, np.sqrt(2.0))
+
+
+def _stacked(problem: StepProblem, bound: Bound) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Z (k(d²+1), N) and z0 with z = Z x + z0 = [vec A_i; b_i] for the bounded blocks."""
+    d2 = problem.d * problem.d
+    k = len(bound.idx)
+    m = problem.m
+    full = sp.vstack([problem.J, bound.G]).tocsr()
+    order = np.empty((k, d2 + 1), dtype=np.int64)
+    order[:, :d2] = d2 * bound.idx[:, None] + np.arange(d2)
+    order[:, d2] = d2 * m + np.arange(k)
+    order = order.ravel()
+    j0 = problem.j0 if problem.j0 is not None else np.zeros(d2 * m)
+    z0 = np.r_[j0, bound.g0][order]
+    return full[order], z0
+
+
+def _block_diag(C: np.ndarray) -> sp.csr_matrix:
+    """Block-diagonal sparse matrix of ``C (k, r, c)`` without a Python loop."""
+    k, r, c = C.shape
+    i, a, b = np.meshgrid(np.arange(k), np.arange(r), np.arange(c), indexing="ij")
+    vals = C.ravel()
+    keep = vals != 0
+    return sp.csr_matrix((vals[keep], ((r * i + a).ravel()[keep], (c * i + b).ravel()[keep])),
+                         shape=(k * r, k * c))
+
+
+def lmi_rows(problem: StepProblem) -> tuple[list, list, list]:
+    """(A blocks, b blocks, cone sizes) for the upper then the lower LMIs of ``problem``."""
+    d = problem.d
+    A_blocks, b_blocks, cones = [], [], []
+    if problem.upper is not None and len(problem.upper.idx):
+        r, c, s = svec_index(2 * d)
+        Ct = sets.upper_lmi_coefficients(d)[r, c] * s[:, None]  # (t, d²+1)
+        k = len(problem.upper.idx)
+        Z, z0 = _stacked(problem, problem.upper)
+        Bd = _block_diag(np.broadcast_to(Ct, (k,) + Ct.shape))
+        A_blocks.append(-(Bd @ Z))
+        b_blocks.append(Bd @ z0)
+        cones.append((2 * d, k))
+    if problem.lower is not None and len(problem.lower.idx):
+        r, c, s = svec_index(d)
+        R = problem.rotations()[problem.lower.idx]
+        Ct = sets.lower_lmi_coefficients(R)[:, r, c, :] * s[None, :, None]  # (k, t, d²+1)
+        Z, z0 = _stacked(problem, problem.lower)
+        Bd = _block_diag(Ct)
+        A_blocks.append(-(Bd @ Z))
+        b_blocks.append(Bd @ z0)
+        cones.append((d, len(problem.lower.idx)))
+    return A_blocks, b_blocks, cones
+
+
+class ClarabelSolver:
+    """``solve(problem) -> StepResult`` with Clarabel's interior point method."""
+
+    name = "clarabel"
+
+    def __init__(self, verbose: bool = False, tol: float = 1e-8, max_iter: int = 200, **settings):
+        self.verbose, self.tol, self.max_iter, self.settings = verbose, tol, max_iter, settings
+
+    def assemble(self, problem: StepProblem):
+        """(P_upper, q, A, b, cone list) in Clarabel's form."""
+        import clarabel
+
+        A_blocks, b_blocks, cones = [], [], []
+        if problem.Aeq is not None and problem.Aeq.shape[0]:
+            A_blocks.append(problem.Aeq)
+            b_blocks.append(problem.beq)
+            cones.append(clarabel.ZeroConeT(problem.Aeq.shape[0]))
+        if problem.Ain is not None and problem.Ain.shape[0]:
+            A_blocks.append(problem.Ain)
+            b_blocks.append(problem.bin)
+            cones.append(clarabel.NonnegativeConeT(problem.Ain.shape[0]))
+        la, lb, lc = lmi_rows(problem)
+        A_blocks += la
+        b_blocks += lb
+        for size, count in lc:
+            cones += [clarabel.PSDTriangleConeT(size)] * count
+        A = sp.vstack(A_blocks).tocsc() if A_blocks else sp.csc_matrix((0, problem.N))
+        b = np.concatenate(b_blocks) if b_blocks else np.zeros(0)
+        P = sp.triu(problem.P).tocsc()
+        return P, np.asarray(problem.q, dtype=float), A, b, cones
+
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        import clarabel
+
+        t0 = time.perf_counter()
+        P, q, A, b, cones = self.assemble(problem)
+        st = clarabel.DefaultSettings()
+        st.verbose = self.verbose
+        st.max_iter = self.max_iter
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = self.tol
+        for key, val in self.settings.items():
+            setattr(st, key, val)
+        t1 = time.perf_counter()
+        solver = clarabel.DefaultSolver(P, q, A, b, cones, st)
+        sol = solver.solve()
+        t2 = time.perf_counter()
+        status = str(sol.status)
+        if "Infeasible" in status:
+            raise InfeasibleError(f"clarabel: the step problem is infeasible (status {status})")
+        if status != "Solved":
+            raise SolverError(f"clarabel did not solve the step problem: status {status} after "
+                              f"{sol.iterations} iterations ({problem.m} blocks, {problem.N} unknowns)")
+        x = np.asarray(sol.x)
+        return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+                          build_s=t1 - t0, solve_s=t2 - t1, iterations=int(sol.iterations),
+                          info={"worst_violation": problem.worst_violation(x)})
