@@ -42,7 +42,8 @@ def arap_linear_term(mesh: TetMesh, R: np.ndarray) -> tuple[np.ndarray, float]:
 
 def dirichlet(mesh: TetMesh) -> Quadratic:
     """Σ_j |t_j| ‖A_j‖²_F."""
-    return Quadratic.least_squares(mesh.B, np.zeros(9 * mesh.m), block_weights(mesh))
+    return _cached(mesh, "dirichlet",
+                   lambda: Quadratic.least_squares(mesh.B, np.zeros(9 * mesh.m), block_weights(mesh)))
 
 
 def aaap_operator(mesh: TetMesh) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -58,10 +59,20 @@ def aaap_operator(mesh: TetMesh) -> tuple[sp.csr_matrix, np.ndarray]:
     return D, w
 
 
+def _cached(mesh: TetMesh, name: str, make):
+    """Energies depend only on the rest mesh: compute each once per mesh (ICP rebuilds rounds)."""
+    cache = mesh.__dict__.setdefault("_energy_cache", {})
+    if name not in cache:
+        cache[name] = make()
+    return cache[name]
+
+
 def aaap(mesh: TetMesh) -> Quadratic:
     """Σ_{t_i ∼ t_j} (|t_i| + |t_j|) ‖A_i − A_j‖²_F."""
-    D, w = aaap_operator(mesh)
-    return Quadratic.least_squares(D @ mesh.B, np.zeros(D.shape[0]), w)
+    def make():
+        D, w = aaap_operator(mesh)
+        return Quadratic.least_squares(D @ mesh.B, np.zeros(D.shape[0]), w)
+    return _cached(mesh, "aaap", make)
 
 
 def positional(n: int, idx: np.ndarray, targets: np.ndarray, weight: float | np.ndarray = 1.0) -> Quadratic:

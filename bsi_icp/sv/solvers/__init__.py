@@ -3,13 +3,14 @@
 ``clarabel``  exact interior point, assembled directly (default exact backend)
 ``cvxpy``     exact, through cvxpy with any installed conic solver (``cvxpy:SCS``, ``cvxpy:MOSEK``)
 ``admm``      structured first-order solver with certified output (fast default)
+``direct``    sparse KKT solve for rounds with no bounds (local/global ARAP)
 """
 
 from __future__ import annotations
 
 from ...errors import ConfigError
 
-BACKENDS = ("admm", "clarabel", "cvxpy")
+BACKENDS = ("admm", "clarabel", "cvxpy", "direct")
 
 
 def get_solver(name: str = "clarabel", **options):
@@ -27,5 +28,9 @@ def get_solver(name: str = "clarabel", **options):
         from .admm import AdmmSolver
 
         return AdmmSolver(**options)
+    if base == "direct":
+        from .direct import DirectSolver
+
+        return DirectSolver(**options)
     raise ConfigError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)} "
                       "(cvxpy:SOLVER for a specific cvxpy solver)")

@@ -1,0 +1,83 @@
+"""Command line: ``bsi-icp register | deform | demo | sweep | results | report | rotations``.
+
+Errors caused by input print one line ``error: …`` and exit with code 2; internal errors exit 1.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .errors import BsiIcpError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Non-rigid registration with bounded isometric distortion and no flipped tets.")
+
+
+@app.command()
+def deform(config: Path = typer.Argument(..., help="deformation config (YAML)"),
+           out: Path = typer.Option(Path("out/deform"), "-o", "--out", help="output folder"),
+           solver: Optional[str] = typer.Option(None, help="backend: admm, clarabel, cvxpy[:SOLVER]"),
+           quiet: bool = typer.Option(False, "-q", "--quiet")):
+    """Handle-based volumetric deformation of a tet mesh (paper Figures 1, 2)."""
+    from .config_io import load_config
+    from .deform import DeformConfig, deform as run, write_outputs
+
+    cfg = load_config(config, DeformConfig, {"solver": solver})
+
+    def progress(entry):
+        if quiet:
+            return
+        if "outer" in entry:
+            typer.echo(f"  eqc k={entry['k']:.5g} tau={entry['tau']:.3g} measured={entry['measured']:.5g} "
+                       f"rounds={entry['rounds']}")
+        else:
+            typer.echo(f"  round {entry['round']:2d} objective={entry['objective']:.8g} "
+                       f"max|dA|={entry['max_change']:.3g} {entry['seconds']:.2f}s")
+
+    result = run(cfg, base=config.parent, progress=progress)
+    write_outputs(out, result, cfg)
+    m = result["metrics"]
+    typer.echo(f"{cfg.energy}/{m['space']} k={cfg.k:g}: conformal max {m['conformal_max']:.4g}, "
+               f"isometric max {m['isometric_max']:.4g}, sigma in [{m['sigma_min']:.4g}, {m['sigma_max']:.4g}], "
+               f"flipped {m['flipped']}, {m['rounds']} rounds, {m['seconds']:.1f}s -> {out}")
+
+
+def _optional(module: str):
+    """Import a command module if it is part of this installation (None otherwise)."""
+    if importlib.util.find_spec(module) is None:
+        return None
+    return importlib.import_module(module)
+
+
+def _register_commands():
+    for name in ("bsi_icp.commands.register", "bsi_icp.commands.sweep"):
+        mod = _optional(name)
+        if mod is not None and hasattr(mod, "attach"):
+            mod.attach(app)
+    rot = _optional("bsi_icp.commands.rotations")
+    if rot is not None and hasattr(rot, "app"):
+        app.add_typer(rot.app, name="rotations", help="SO(3) geodesics and weighted Karcher means (paper 6.3).")
+
+
+@app.callback()
+def _root():
+    """Non-rigid registration with bounded isometric distortion and no flipped tets."""
+
+
+def main(argv: list[str] | None = None) -> None:
+    _register_commands()
+    try:
+        app(args=argv, prog_name="bsi-icp")
+    except BsiIcpError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(exc.exit_code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""``bsi-icp register SOURCE TARGET`` and ``bsi-icp demo``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+
+def register_cmd(
+    source: Path = typer.Argument(..., help="source surface (PLY, OBJ, OFF, STL, VTK/VTU)"),
+    target: Path = typer.Argument(..., help="target surface or point cloud (also XYZ)"),
+    out: Path = typer.Option(Path("out/register"), "-o", "--out", help="output folder"),
+    method: Optional[str] = typer.Option(None, help="bsi (default) or baseline"),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML with RegistrationConfig fields"),
+    align: Optional[str] = typer.Option(None, help="none | similarity | global"),
+    cage: Optional[str] = typer.Option(None, help="enclosing | interior"),
+    cage_tets: Optional[int] = typer.Option(None, help="target number of cage tets"),
+    k_max: Optional[float] = typer.Option(None, "--k-max", help="final bound on scaled isometric distortion"),
+    iterations: Optional[int] = typer.Option(None, help="ICP iterations"),
+    solver: Optional[str] = typer.Option(None, help="admm | clarabel | cvxpy[:SOLVER]"),
+    landmarks: Optional[Path] = typer.Option(None, help="landmark pairs file: 'source_vertex target_vertex' per line"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="same-connectivity or a surface file"),
+    seed: Optional[int] = typer.Option(None, help="random seed"),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
+):
+    """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
+    from ..config_io import load_config, read_yaml
+    from ..registration.api import register
+    from ..registration.config import RegistrationConfig
+
+    overrides = {"method": method, "align": align, "cage": cage, "cage_tets": cage_tets, "k_max": k_max,
+                 "iterations": iterations, "solver": solver, "seed": seed,
+                 "landmarks": str(landmarks) if landmarks else None}
+    if config is not None:
+        cfg = load_config(config, RegistrationConfig, overrides)
+    else:
+        cfg = RegistrationConfig.model_validate({k: v for k, v in overrides.items() if v is not None})
+    res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet)
+    res.save(out)
+    typer.echo(summary_line(res))
+    typer.echo(f"outputs in {out}")
+
+
+def summary_line(res) -> str:
+    m = res.metrics
+    s = (f"{res.method}: fit RMS {m['fit_rms']:.4g} of diagonal, scaled isometric max {m['scaled_isometric_max']:.4g} "
+         f"(mean {m['scaled_isometric_mean']:.4g}), flipped tets {m['flipped']}, surface flips {m['surface_flipped']}")
+    if "gt_mean" in m:
+        s += f", ground-truth error mean {m['gt_mean']:.4g} (initial {m['gt_initial_mean']:.4g})"
+    return s + f", {res.timings['total']:.1f}s"
+
+
+def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="output folder"),
+             seed: int = typer.Option(0, help="random seed of the generated pair"),
+             solver: Optional[str] = typer.Option(None, help="backend for bsi-ICP"),
+             quiet: bool = typer.Option(False, "-q", "--quiet")):
+    """Generate a pair (a shape and a bent, scaled, noisy copy), register it with both methods."""
+    from ..registration.demo import run_demo
+
+    run_demo(out, seed=seed, solver=solver, progress=not quiet, echo=typer.echo)
+
+
+def attach(app: typer.Typer) -> None:
+    app.command("register")(register_cmd)
+    app.command("demo")(demo_cmd)

@@ -1,0 +1,281 @@
+"""Handle-based volumetric deformation (paper §6.1, Figures 1 and 2): ``bsi-icp deform``.
+
+A config names a tet mesh (a file meshio reads, or a generator such as the paper's 30×5×5
+bar), handles (vertex selections moved rigidly or to given positions), an energy, a space with
+its bound k and a backend. The map starts at the identity and is optimized by Algorithm 2 (or
+by the eqc τ-loop); the output carries the per-tet singular values measured on the result.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Literal, Optional, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from . import metrics
+from .atomic import write_json, write_tetmesh, write_yaml
+from .errors import ConfigError, InputError, MeshError
+from .mesh import generate
+from .sv import problem as pb
+from .sv.algorithm import algorithm2, eqc
+from .sv.energies import ENERGIES
+from .sv.solvers import get_solver
+from .sv.spaces import SPACES, Space
+from .sv.tetmesh import TetMesh
+
+Vec3 = tuple[float, float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Generator(_Strict):
+    """A generated mesh: ``bar`` (unit cells, size = cells per axis) or ``cube`` (unit cube)."""
+
+    generator: Literal["bar", "cube", "box"]
+    cells: tuple[int, int, int] = (30, 5, 5)
+    size: Optional[Vec3] = None
+
+
+class Select(_Strict):
+    """Vertices inside an axis-aligned box (any bound may be left out), or explicit indices."""
+
+    x_min: Optional[float] = None
+    x_max: Optional[float] = None
+    y_min: Optional[float] = None
+    y_max: Optional[float] = None
+    z_min: Optional[float] = None
+    z_max: Optional[float] = None
+    vertices: Optional[list[int]] = None
+    corners: bool = False  # the 8 corners of the mesh's bounding box
+
+
+class Rotation(_Strict):
+    axis: Vec3
+    degrees: float
+
+
+class Handle(_Strict):
+    """Selected vertices keep their place (``fixed``), move rigidly (rotate about ``about``, then
+    translate) or move to explicit ``targets`` (one per selected vertex, in index order)."""
+
+    select: Select
+    fixed: bool = False
+    rotate: list[Rotation] = Field(default_factory=list)
+    translate: Vec3 = (0.0, 0.0, 0.0)
+    about: Union[Literal["centroid"], Vec3] = "centroid"
+    targets: Optional[list[Vec3]] = None
+    offsets: Optional[list[Vec3]] = None  # per-vertex displacement, one per selected vertex
+
+
+class DeformConfig(_Strict):
+    """Full configuration of one deformation; every field has a documented default."""
+
+    mesh: Union[str, Generator]
+    handles: list[Handle]
+    hard: bool = True
+    handle_weight: float = Field(1e3, gt=0)
+    energy: str = "arap"
+    space: str = "none"
+    k: float = 2.0
+    solver: str = "clarabel"
+    max_rounds: int = Field(30, ge=1)
+    eps: float = Field(1e-4, ge=0)
+    eqc_k0: float = Field(50.0, ge=1)
+    eqc_max_outer: int = Field(30, ge=1)
+    min_scale: float = Field(1e-4, gt=0)
+    aaap_weight: float = Field(0.0, ge=0)  # optional smoothness added to other energies
+
+    @field_validator("energy")
+    @classmethod
+    def _energy(cls, v):
+        if v not in ENERGIES:
+            raise ValueError(f"unknown energy {v!r}; choose one of {', '.join(ENERGIES)}")
+        return v
+
+    @field_validator("space")
+    @classmethod
+    def _space(cls, v):
+        if v not in SPACES or v == "eqc":
+            raise ValueError(f"unknown space {v!r}; choose one of none, bi, bsi, bcd")
+        return v
+
+    @field_validator("k")
+    @classmethod
+    def _k(cls, v):
+        if not (np.isfinite(v) and v >= 1.0):
+            raise ValueError(f"k must be a number >= 1, got {v}")
+        return v
+
+
+# ------------------------------------------------------------------------------- inputs
+def load_mesh(spec: Union[str, Generator], base: Path | None = None) -> TetMesh:
+    """The tet mesh of a config: a generator or a meshio volume file."""
+    if isinstance(spec, Generator):
+        if spec.generator == "bar":
+            V, T = generate.bar(*spec.cells)
+        elif spec.generator == "cube":
+            V, T = generate.cube(spec.cells[0])
+        else:
+            V, T = generate.box(*spec.cells, size=spec.size or (1.0, 1.0, 1.0))
+        return TetMesh(V, T)
+    path = Path(spec)
+    if base is not None and not path.is_absolute() and not path.exists():
+        path = base / path
+    return TetMesh(*read_tetmesh(path))
+
+
+def read_tetmesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and tets of a meshio-readable volume file; clear errors otherwise."""
+    import meshio
+
+    if not path.is_file():
+        raise InputError(f"{path}: mesh file not found")
+    try:
+        m = meshio.read(str(path))
+    except Exception as exc:  # meshio raises many types for unreadable files
+        raise InputError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})") from None
+    tets = [c.data for c in m.cells if c.type == "tetra"]
+    if not tets:
+        kinds = ", ".join(sorted({c.type for c in m.cells})) or "no cells"
+        raise MeshError(f"{path}: a tetrahedral mesh is needed, the file has {kinds} "
+                        "(tetrahedralize a surface first, e.g. with pytetwild)")
+    try:
+        return np.asarray(m.points, dtype=float)[:, :3], np.concatenate(tets).astype(np.int64)
+    except Exception as exc:
+        raise MeshError(f"{path}: malformed mesh data ({exc})") from None
+
+
+def rotation_matrix(axis, degrees) -> np.ndarray:
+    """Rotation about ``axis`` by ``degrees`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=float)
+    if np.linalg.norm(a) == 0:
+        raise ConfigError("a rotation axis must be non-zero")
+    a = a / np.linalg.norm(a)
+    th = np.deg2rad(degrees)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def select_vertices(V: np.ndarray, sel: Select) -> np.ndarray:
+    if sel.vertices is not None:
+        idx = np.asarray(sel.vertices, dtype=np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(V)):
+            raise ConfigError(f"handle selects vertex indices outside 0..{len(V) - 1}")
+        return np.unique(idx)
+    if sel.corners:
+        lo, hi = V.min(0), V.max(0)
+        corners = np.array([[hi[i] if (c >> i) & 1 else lo[i] for i in range(3)] for c in range(8)])
+        d = np.linalg.norm(V[:, None, :] - corners[None], axis=2)
+        return np.unique(np.argmin(d, axis=0))
+    ok = np.ones(len(V), dtype=bool)
+    tol = 1e-9 * max(1.0, float(np.abs(V).max()))
+    for ax, name in enumerate("xyz"):
+        lo, hi = getattr(sel, f"{name}_min"), getattr(sel, f"{name}_max")
+        if lo is not None:
+            ok &= V[:, ax] >= lo - tol
+        if hi is not None:
+            ok &= V[:, ax] <= hi + tol
+    return np.flatnonzero(ok)
+
+
+def handle_targets(V: np.ndarray, handles: list[Handle]) -> tuple[np.ndarray, np.ndarray]:
+    """Selected vertex indices and their target positions; a vertex in two handles is an error."""
+    all_idx, all_tgt = [], []
+    for i, h in enumerate(handles):
+        idx = select_vertices(V, h.select)
+        if len(idx) == 0:
+            raise ConfigError(f"handles[{i}] selects no vertex ({h.select.model_dump(exclude_none=True)}); "
+                              "widen its box or list vertices")
+        P = V[idx]
+        if h.targets is not None:
+            if len(h.targets) != len(idx):
+                raise ConfigError(f"handles[{i}] has {len(h.targets)} targets for {len(idx)} selected vertices")
+            tgt = np.asarray(h.targets, dtype=float)
+        elif h.fixed:
+            tgt = P.copy()
+        else:
+            c = P.mean(0) if h.about == "centroid" else np.asarray(h.about, dtype=float)
+            R = np.eye(3)
+            for r in h.rotate:
+                R = rotation_matrix(r.axis, r.degrees) @ R
+            tgt = (P - c) @ R.T + c + np.asarray(h.translate, dtype=float)
+            if h.offsets is not None:
+                if len(h.offsets) != len(idx):
+                    raise ConfigError(f"handles[{i}] has {len(h.offsets)} offsets for {len(idx)} selected vertices")
+                tgt = tgt + np.asarray(h.offsets, dtype=float)
+        all_idx.append(idx)
+        all_tgt.append(tgt)
+    idx = np.concatenate(all_idx)
+    if len(np.unique(idx)) != len(idx):
+        raise ConfigError("two handles select the same vertex; make the selections disjoint")
+    return idx, np.concatenate(all_tgt)
+
+
+# ---------------------------------------------------------------------------------- run
+def deform(cfg: DeformConfig, base: Path | None = None, progress=None) -> dict:
+    """Run one deformation; returns a dict with mesh, U, per-tet metrics, summary, history."""
+    t0 = time.perf_counter()
+    mesh = load_mesh(cfg.mesh, base)
+    idx, tgt = handle_targets(mesh.V, cfg.handles)
+    handles = pb.Handles(idx, tgt, hard=cfg.hard, weight=cfg.handle_weight)
+    solver = get_solver(cfg.solver)
+    weights = {"aaap": cfg.aaap_weight} if cfg.aaap_weight else {}
+    history: list = []
+    if cfg.energy == "eqc":
+        def at_k(k):
+            return pb.build(mesh, "eqc", Space("eqc", k, min_scale=cfg.min_scale), handles, weights=weights)
+
+        def conformal(U):
+            return float(np.max(metrics.tet_distortion(mesh.jacobians(U))["conformal"]))
+
+        U, outer, last = eqc(at_k, mesh.V, solver, conformal, k0=cfg.eqc_k0, max_outer=cfg.eqc_max_outer,
+                             max_rounds=cfg.max_rounds, eps=cfg.eps, callback=progress)
+        history = [{"eqc": h} for h in outer]
+        final_problem, x = (last.problem, last.x) if last is not None else (None, None)
+        scale = None
+    else:
+        space = Space(cfg.space, cfg.k, min_scale=cfg.min_scale)
+        tmpl = pb.build(mesh, cfg.energy, space, handles, weights=weights)
+        res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), solver, max_rounds=cfg.max_rounds,
+                         eps=cfg.eps, callback=progress)
+        history = res.history
+        U = tmpl.U(res.x)
+        final_problem, x = res.problem, res.x
+        scale = float(res.x[tmpl.layout.names["s"]][0]) if "s" in tmpl.layout.names else None
+    A = mesh.jacobians(U)
+    vol_scale = metrics.volume_scale(mesh.total_volume, float(np.sum(np.linalg.det(A) * mesh.volumes)) * mesh.total_volume)
+    per = metrics.tet_distortion(A, scale if scale is not None else vol_scale)
+    summary = metrics.summarize(per, mesh.volumes)
+    summary["scale"] = scale if scale is not None else vol_scale
+    summary["handle_residual"] = float(np.max(np.abs(U[idx] - tgt)))
+    if final_problem is not None:
+        summary["certificate"] = final_problem.residuals(x)
+    summary["conformal_spread"] = float(np.percentile(per["conformal"], 95) - np.percentile(per["conformal"], 5)) \
+        if not per["flipped"].any() else float("inf")
+    summary["rounds"] = len(history)
+    summary["seconds"] = time.perf_counter() - t0
+    summary.update({"energy": cfg.energy, "space": cfg.space if cfg.energy != "eqc" else "eqc",
+                    "k": cfg.k, "solver": cfg.solver, "tets": mesh.m, "vertices": mesh.n})
+    return {"mesh": mesh, "U": U, "per_tet": per, "metrics": summary, "history": history}
+
+
+def write_outputs(out: Path, result: dict, cfg: DeformConfig) -> None:
+    """rest.vtu, deformed.vtu (per-tet σ, distortions, flipped), metrics/history/config files."""
+    out.mkdir(parents=True, exist_ok=True)
+    mesh = result["mesh"]
+    write_tetmesh(out / "rest.vtu", mesh.V, mesh.T)
+    per = result["per_tet"]
+    cell = {"sigma_min": per["sigma_min"], "sigma_max": per["sigma_max"], "det": per["det"],
+            "conformal": np.where(np.isfinite(per["conformal"]), per["conformal"], -1.0),
+            "isometric": np.where(np.isfinite(per["isometric"]), per["isometric"], -1.0),
+            "scaled_isometric": np.where(np.isfinite(per["scaled_isometric"]), per["scaled_isometric"], -1.0),
+            "flipped": per["flipped"].astype(np.int32)}
+    write_tetmesh(out / "deformed.vtu", result["U"], mesh.T, cell)
+    write_json(out / "metrics.json", result["metrics"])
+    write_json(out / "history.json", result["history"])
+    write_yaml(out / "config.yaml", cfg.model_dump(mode="json"))

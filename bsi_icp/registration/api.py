@@ -1,0 +1,187 @@
+"""``register(source, target, config)``: the whole pipeline of paper §6.2 in one call.
+
+load + validate → align (similarity) → cage around the aligned source, Φ(S) = W U → HKS on
+S and T → ICP loop (bsi-ICP or baseline) → metrics measured on the output → result.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import metrics
+from ..errors import ConfigError, InputError
+from ..sv.tetmesh import TetMesh
+from .config import RegistrationConfig
+from .icp import run_icp
+from .result import RegistrationResult
+
+
+def _as_config(config) -> RegistrationConfig:
+    if config is None:
+        return RegistrationConfig()
+    if isinstance(config, RegistrationConfig):
+        return config
+    if isinstance(config, dict):
+        from pydantic import ValidationError
+
+        try:
+            return RegistrationConfig.model_validate(config)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise ConfigError(f"config field {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+    raise ConfigError(f"config must be a dict or RegistrationConfig, got {type(config).__name__}")
+
+
+def _surface(x, role: str):
+    from ..mesh.io import Surface, load_surface
+
+    if isinstance(x, Surface):
+        return x
+    if isinstance(x, (str, Path)):
+        return load_surface(x, allow_point_cloud=(role == "target"))
+    if isinstance(x, tuple) and len(x) == 2:
+        V, F = (np.asarray(a) for a in x)
+        return Surface(V=V.astype(float), F=F.astype(np.int64), path=Path(f"<{role}>"))
+    raise InputError(f"{role}: expected a path, a Surface or a (V, F) tuple, got {type(x).__name__}")
+
+
+def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
+    return V @ M[:3, :3].T + M[:3, 3]
+
+
+def register(source, target, config=None, ground_truth=None, seed: int | None = None,
+             progress: bool | Callable[[dict], None] = False) -> RegistrationResult:
+    """Register ``source`` onto ``target`` (paths, Surfaces or (V, F) tuples).
+
+    ``ground_truth``: None, ``'same-connectivity'`` (vertex i ↔ vertex i) or a path to a
+    surface with the source's connectivity in the target's frame. Returns a
+    :class:`RegistrationResult` whose metrics are measured on the output (design.md §5).
+    """
+    from ..mesh import cage as cage_mod, embedding, hks as hks_mod
+    from . import align as align_mod, correspondences as corr_mod
+
+    cfg = _as_config(config)
+    if seed is not None:
+        cfg = cfg.model_copy(update={"seed": int(seed)})
+    t_all = time.perf_counter()
+    timings = {}
+    S = _surface(source, "source")
+    T = _surface(target, "target")
+    if S.is_point_cloud or len(S.F) == 0:
+        raise InputError(f"{S.path}: the source must be a triangle mesh (the target may be a point cloud)")
+    gt = _ground_truth(ground_truth, S, T)
+
+    t0 = time.perf_counter()
+    al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed)
+    SV = _apply(al.matrix, S.V)
+    timings["align"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if cfg.cage == "enclosing":
+        CV, CT = cage_mod.enclosing_cage(SV, S.F, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed)
+    else:
+        CV, CT = cage_mod.interior_cage(SV, S.F, target_tets=cfg.cage_tets)
+    cage = TetMesh(CV, CT)
+    W = embedding.embed(cage.V, cage.T, SV)
+    timings["cage"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    hS = hks_mod.hks(SV, S.F, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
+    hT = hks_mod.hks(T.V, T.F if len(T.F) else None, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
+    timings["hks"] = time.perf_counter() - t0
+
+    matcher = corr_mod.Matcher(S.F, T.V, T.F, hS, hT, options=corr_mod.MatchOptions(
+        hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, reject_angle=cfg.reject_angle))
+    lm = corr_mod.load_landmarks(cfg.landmarks, n_source=len(S.V), target_V=T.V) if cfg.landmarks else None
+    diag = metrics.bbox_diagonal(T.V)
+
+    def match(surf: np.ndarray, n: int):
+        corr = matcher.match(surf)
+        quad = corr.quadratic(W)
+        norm = 1.0 / (max(corr.total_weight, 1e-300) * diag ** 2)
+        quad = quad * norm
+        if lm is not None and cfg.landmark_weight > 0:
+            wl = cfg.landmark_weight * cfg.landmark_decay ** n
+            quad = quad + lm.quadratic(W) * (wl / (len(lm) * diag ** 2))
+        return quad, corr.stats, corr
+
+    bar = _progress(progress, cfg)
+    state = run_icp(cage, W, match, cfg, progress=bar, surface_faces=S.F, rest_surface=SV)
+    if hasattr(bar, "close"):
+        bar.close()
+    timings["matching"] = state.timings["matching"]
+    timings["solve"] = state.timings["solve"]
+
+    deformed = W @ state.U
+    scale = state.scale if cfg.method == "bsi" else None
+    A = cage.jacobians(state.U)
+    vol_scale = metrics.volume_scale(1.0, float(np.sum(np.linalg.det(A) * cage.volumes)))
+    per = metrics.tet_distortion(A, scale if scale is not None else vol_scale)
+    summary = metrics.summarize(per, cage.volumes)
+    tri = metrics.triangle_distortion(SV, deformed, S.F)
+    summary["surface_flipped"] = int(tri["flipped"].sum())
+    final = matcher.match(deformed)
+    summary["fit_rms"] = float(final.stats.get("rms_symmetric", np.nan)) / diag
+    summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
+    summary["scale"] = float(scale if scale is not None else vol_scale)
+    summary["k_final"] = float(state.k) if cfg.method == "bsi" else None
+    summary["lambda_r_final"] = float(state.lambda_r) if cfg.method == "baseline" else None
+    summary["iterations"] = len(state.history)
+    summary["cage_tets"] = int(cage.m)
+    summary["certificate"] = state.certificate
+    if gt is not None:
+        summary.update(metrics.ground_truth_error(deformed, gt))
+        summary["gt_initial_mean"] = metrics.ground_truth_error(S.V if cfg.align == "none" else SV, gt)["gt_mean"]
+    timings["total"] = time.perf_counter() - t_all
+    per_tet = {k: per[k] for k in ("sigma_min", "sigma_max", "det", "isometric", "scaled_isometric",
+                                    "conformal", "flipped")}
+    corr_arrays = final.arrays() if hasattr(final, "arrays") else {}
+    return RegistrationResult(
+        method=cfg.method, source_V=S.V, source_F=S.F, target_V=T.V, target_F=T.F, deformed_V=deformed,
+        cage_V=cage.V, cage_U=state.U, cage_T=cage.T, alignment=al.matrix, scale=summary["scale"],
+        metrics=summary, history=state.history, timings=timings,
+        config=cfg.model_dump(mode="json"), per_tet=per_tet, correspondences=corr_arrays,
+        source_path=S.path if isinstance(source, (str, Path)) else None,
+        target_path=T.path if isinstance(target, (str, Path)) else None)
+
+
+def _ground_truth(spec, S, T):
+    if spec is None:
+        return None
+    if spec == "same-connectivity":
+        if len(S.V) != len(T.V):
+            raise InputError(f"ground truth by shared connectivity needs equal vertex counts: "
+                             f"{S.path} has {len(S.V)}, {T.path} has {len(T.V)}")
+        return T.V
+    from ..mesh.io import load_surface
+
+    G = load_surface(spec, allow_point_cloud=True)
+    if len(G.V) != len(S.V):
+        raise InputError(f"{spec}: ground truth needs one point per source vertex ({len(S.V)}), has {len(G.V)}")
+    return G.V
+
+
+def _progress(progress, cfg):
+    if callable(progress):
+        return progress
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.iterations, desc=cfg.method, unit="it", leave=True)
+
+    def cb(e):
+        post = {"fit": f"{e['fit_energy']:.3g}", "maxdist": f"{e['max_scaled_isometric']:.3g}", "flips": e["flipped"]}
+        if "k" in e:
+            post = {"k": f"{e['k']:.3g}", **post}
+        else:
+            post = {"lam_r": f"{e['lambda_r']:.3g}", **post}
+        bar.set_postfix(post)
+        bar.update(1)
+
+    cb.close = bar.close
+    return cb

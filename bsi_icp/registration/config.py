@@ -1,0 +1,55 @@
+"""RegistrationConfig: every parameter of ``register``, validated, with named defaults.
+
+The fitting energy is normalized (divided by the total correspondence weight and by the
+squared bounding-box diagonal of the target), so the λ's are scale free.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class RegistrationConfig(BaseModel):
+    """Parameters of one registration; see docs/registration.md for what each one does."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: Literal["bsi", "baseline"] = "bsi"
+    # --- pre-processing
+    align: Literal["none", "similarity", "global"] = "similarity"
+    cage: Literal["enclosing", "interior"] = "enclosing"
+    cage_tets: int = Field(3000, ge=50, le=500_000)
+    cage_margin: float = Field(0.05, gt=0, le=1.0)
+    hks_eigenpairs: int = Field(100, ge=2)
+    hks_times: int = Field(16, ge=1)
+    # --- ICP loop
+    iterations: int = Field(30, ge=1)
+    rounds: int = Field(2, ge=1, description="Algorithm 2 rounds per ICP iteration")
+    tolerance: float = Field(1e-5, ge=0, description="stop when the fit improves by less (relative)")
+    lambda_fit: float = Field(1.0, gt=0)
+    lambda_smooth: float = Field(0.01, ge=0, description="aaap weight")
+    hks_weights: bool = True
+    reject_distance: Optional[float] = Field(None, gt=0, description="drop pairs farther than this many median distances")
+    reject_angle: Optional[float] = Field(None, gt=0, le=180, description="drop pairs whose normals differ more (degrees)")
+    # --- bsi-ICP: k^(n) = 1 + nΔ up to k_max
+    k_max: float = Field(2.0, ge=1.0)
+    delta: float = Field(0.05, gt=0)
+    # --- baseline: λ_r^(n) = λ_r^max / δ^n down to λ_r^min
+    lambda_r_max: float = Field(10.0, gt=0)
+    lambda_r_min: float = Field(0.05, gt=0)
+    delta_r: float = Field(1.5, gt=1.0)
+    # --- landmarks
+    landmarks: Optional[str] = None
+    landmark_weight: float = Field(1.0, ge=0)
+    landmark_decay: float = Field(0.9, gt=0, le=1.0, description="weight factor per iteration")
+    # --- solver
+    solver: str = "admm"
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.lambda_r_min > self.lambda_r_max:
+            raise ValueError(f"lambda_r_min ({self.lambda_r_min}) must not exceed lambda_r_max ({self.lambda_r_max})")
+        return self

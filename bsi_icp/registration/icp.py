@@ -1,0 +1,119 @@
+"""The two non-rigid ICP loops of paper §6.2, sharing matching, bookkeeping and stopping.
+
+Both alternate closest-point matching with a deformation step of the cage map Φ = Φ_U
+(the surface is Φ(S) = W U):
+
+  baseline   minimize λ_f f_fit + λ_s aaap + λ_r arap,   λ_r⁽ⁿ⁾ = max(λ_r^max / δⁿ, λ_r^min),
+             each iteration a few local/global ARAP rounds (Algorithm 2 with no bounds);
+  bsi-ICP    minimize λ_f f_fit + λ_s aaap  subject to k-bsi,  k⁽ⁿ⁾ = min(1 + nΔ, k_max),
+             each iteration a few rounds of Algorithm 2 warm-started from the last iterate.
+
+f_fit is the HKS-weighted bidirectional closest-point energy (eq. 16), normalized by the
+total weight and the squared diagonal of the target's bounding box.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from .. import metrics
+from ..sv import problem as pb
+from ..sv.algorithm import algorithm2
+from ..sv.solvers import get_solver
+from ..sv.spaces import Space
+from ..sv.step import Quadratic
+from ..sv.tetmesh import TetMesh
+from .config import RegistrationConfig
+
+
+@dataclass
+class ICPState:
+    """What the loop carries: cage positions U (n_c, 3), bsi scale s, history, timings."""
+
+    U: np.ndarray
+    scale: float = 1.0
+    k: float = 1.0
+    lambda_r: float = 0.0
+    history: list = field(default_factory=list)
+    timings: dict = field(default_factory=lambda: {"matching": 0.0, "solve": 0.0})
+    last_match: object = None
+    certificate: dict = field(default_factory=dict)
+
+
+def schedule(cfg: RegistrationConfig, n: int) -> float:
+    """k⁽ⁿ⁾ for bsi-ICP, λ_r⁽ⁿ⁾ for the baseline."""
+    if cfg.method == "bsi":
+        return float(min(1.0 + n * cfg.delta, cfg.k_max))
+    return float(max(cfg.lambda_r_max / cfg.delta_r ** n, cfg.lambda_r_min))
+
+
+def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
+            cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
+            surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None) -> ICPState:
+    """Run the ICP loop of ``cfg.method`` on the cage.
+
+    ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
+    returns the normalized fitting quadratic of the current correspondences.
+    """
+    state = ICPState(U=cage.V.copy())
+    solver = get_solver(cfg.solver) if cfg.method == "bsi" else get_solver("direct")
+    prev_fit = None
+    for n in range(cfg.iterations):
+        t0 = time.perf_counter()
+        surf = W @ state.U
+        fit, stats, raw = match(surf, n)
+        state.last_match = raw
+        t1 = time.perf_counter()
+        extra = fit * cfg.lambda_fit
+        if cfg.method == "bsi":
+            state.k = schedule(cfg, n)
+            tmpl = pb.build(cage, "aaap", Space("bsi", state.k), extra=extra,
+                            weights={"aaap": cfg.lambda_smooth})
+            x0 = tmpl.initial_x(state.U)
+        else:
+            state.lambda_r = schedule(cfg, n)
+            tmpl = pb.build(cage, "arap", Space("none"), extra=extra,
+                            weights={"aaap": cfg.lambda_smooth, "arap": state.lambda_r})
+            x0 = tmpl.initial_x(state.U)
+        res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0)
+        t2 = time.perf_counter()
+        state.U = tmpl.U(res.x)
+        if "s" in tmpl.layout.names:
+            state.scale = float(res.x[tmpl.layout.names["s"]][0])
+        state.certificate = res.problem.residuals(res.x) if cfg.method == "bsi" else {}
+        state.timings["matching"] += t1 - t0
+        state.timings["solve"] += t2 - t1
+        fit_value = fit.value(state.U.ravel())
+        entry = _iteration_entry(n, cfg, state, cage, fit_value, stats, t2 - t0, res)
+        if surface_faces is not None and rest_surface is not None:
+            tri = metrics.triangle_distortion(rest_surface, W @ state.U, surface_faces)
+            entry["surface_flipped"] = int(tri["flipped"].sum())
+        state.history.append(entry)
+        if progress is not None:
+            progress(entry)
+        at_end_of_schedule = (state.k >= cfg.k_max) if cfg.method == "bsi" else (state.lambda_r <= cfg.lambda_r_min)
+        if prev_fit is not None and at_end_of_schedule and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300):
+            break
+        prev_fit = fit_value
+    return state
+
+
+def _iteration_entry(n, cfg, state, cage, fit_value, stats, seconds, res) -> dict:
+    A = cage.jacobians(state.U)
+    per = metrics.tet_distortion(A, state.scale if cfg.method == "bsi" else None)
+    e = {"iteration": n, "fit_energy": float(fit_value), "max_isometric": float(per["isometric"].max()),
+         "max_scaled_isometric": float(per["scaled_isometric"].max()), "flipped": int(per["flipped"].sum()),
+         "seconds": float(seconds), "rounds": len(res.history)}
+    if cfg.method == "bsi":
+        e.update(k=state.k, scale=state.scale)
+    else:
+        e.update(lambda_r=state.lambda_r)
+    e.update({k: v for k, v in stats.items() if isinstance(v, (int, float))})
+    if res.history and "certified" in res.history[-1]:
+        e["certified"] = bool(res.history[-1]["certified"])
+    return e

@@ -1,0 +1,67 @@
+"""RegistrationResult: the deformed surface, the cage map, metrics, history; ``save()`` writes
+the outputs of design.md §4, each file atomically."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path, write_json, write_tetmesh, write_yaml
+
+
+@dataclass
+class RegistrationResult:
+    """One registration, like open3d's RegistrationResult: one call, one object.
+
+    Arrays: ``deformed_V (n_S, 3)`` (same connectivity as the source, in the target's frame),
+    ``cage_V (n_c, 3)`` rest cage (around the aligned source), ``cage_U`` deformed cage,
+    ``cage_T (m, 4)``, ``alignment (4, 4)`` the similarity applied before the non-rigid stage.
+    """
+
+    method: str
+    source_V: np.ndarray
+    source_F: np.ndarray
+    target_V: np.ndarray
+    target_F: np.ndarray
+    deformed_V: np.ndarray
+    cage_V: np.ndarray
+    cage_U: np.ndarray
+    cage_T: np.ndarray
+    alignment: np.ndarray
+    scale: float
+    metrics: dict
+    history: list
+    timings: dict
+    config: dict
+    per_tet: dict = field(default_factory=dict)
+    correspondences: dict = field(default_factory=dict)
+    source_path: Path | None = None
+    target_path: Path | None = None
+
+    def save(self, out: str | Path) -> Path:
+        """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu,
+        correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
+        from ..mesh.io import save_surface
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
+        if suffix in (".xyz", ".vtu", ".vtk"):
+            suffix = ".ply"
+        stem = self.source_path.stem if self.source_path is not None else "source"
+        save_surface(out / f"{stem}_deformed{suffix}", self.deformed_V, self.source_F)
+        write_tetmesh(out / "cage_rest.vtu", self.cage_V, self.cage_T)
+        cell = {}
+        for key, v in self.per_tet.items():
+            v = np.asarray(v, dtype=float)
+            cell[key] = np.where(np.isfinite(v), v, -1.0)  # VTK has no inf; -1 marks a flipped tet
+        write_tetmesh(out / "cage_deformed.vtu", self.cage_U, self.cage_T, cell)
+        with atomic_path(out / "correspondences.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **{k: np.asarray(v) for k, v in self.correspondences.items()})
+        write_json(out / "metrics.json", {**self.metrics, "timings": self.timings})
+        write_json(out / "history.json", self.history)
+        write_yaml(out / "config.yaml", self.config)
+        return out

@@ -1,0 +1,68 @@
+"""Direct sparse solver for StepProblems without singular-value bounds or inequalities.
+
+Such a round is an equality-constrained QP, solved exactly from its KKT system
+
+    [P  Aeqᵀ] [x]   [−q ]
+    [Aeq  0 ] [λ] = [beq]
+
+with one sparse LU factorization (SuperLU), cached across rounds that share the structure
+(the ARAP local/global iteration changes only q). This is the "global step" of local/global
+ARAP used by the baseline ICP.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ...errors import SolverError
+from ..step import StepProblem, StepResult
+
+
+class DirectSolver:
+    name = "direct"
+
+    def __init__(self, regularization: float = 1e-12):
+        self.reg = regularization
+        self._key = None
+        self._lu = None
+
+    def _factor(self, problem: StepProblem):
+        key = (problem.structure_id, problem.N)
+        if self._key == key:
+            return self._lu
+        P = sp.csc_matrix(problem.P)
+        N = problem.N
+        reg = self.reg * max(1.0, abs(P.diagonal()).max())
+        if problem.Aeq is not None and problem.Aeq.shape[0]:
+            E = sp.csc_matrix(problem.Aeq)
+            K = sp.bmat([[P + reg * sp.eye(N), E.T], [E, -reg * sp.eye(E.shape[0])]], format="csc")
+        else:
+            K = sp.csc_matrix(P + reg * sp.eye(N))
+        try:
+            self._lu = spla.splu(K)
+        except RuntimeError as exc:
+            raise SolverError(f"direct solver: the KKT matrix is singular ({exc}); the energy does not "
+                              "determine the map (add handles or a fitting term)") from None
+        self._key = key
+        return self._lu
+
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        if problem.upper is not None or problem.lower is not None or (problem.Ain is not None and problem.Ain.shape[0]):
+            raise SolverError("direct solver handles only problems without singular-value bounds and inequalities")
+        t0 = time.perf_counter()
+        lu = self._factor(problem)
+        t1 = time.perf_counter()
+        rhs = -np.asarray(problem.q, dtype=float)
+        if problem.Aeq is not None and problem.Aeq.shape[0]:
+            rhs = np.r_[rhs, problem.beq]
+        sol = lu.solve(rhs)
+        x = sol[: problem.N]
+        if not np.all(np.isfinite(x)):
+            raise SolverError("direct solver: the solution is not finite (singular energy)")
+        return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+                          build_s=t1 - t0, solve_s=time.perf_counter() - t1, iterations=1,
+                          info={"worst_violation": problem.worst_violation(x)})
