@@ -1,0 +1,112 @@
+"""Surface meshes as the sweep needs them: read/write triangle meshes and score a deformed
+surface with the shared metrics of :mod:`bsi_icp.metrics` (design.md §5), for methods
+that have no cage (peers, the stand-in method).
+
+Surface scoring, for rest vertices ``S (n,3)``, faces ``F (f,3)``, deformed ``D (n,3)``
+and target ``T (p,3), G (g,3)``:
+    per-triangle distortion of the 3×2 Jacobians, with the global scale
+    s = (area(D) / area(S))^(1/2); area-weighted means and maxima; flips = triangles whose
+    normal reversed;
+    fit_rms = sqrt(mean(d²)) over the closest-point distances of D's vertices to T and of T's
+    vertices to D (both point-to-triangle), divided by T's bounding-box diagonal;
+    ground truth (same connectivity): :func:`bsi_icp.metrics.ground_truth_error`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bsi_icp import metrics as M
+from bsi_icp.errors import InputError, MeshError
+
+
+def read_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Triangle mesh at ``path`` (any meshio format: .off .obj .ply .stl ...): ``V (n,3) float64, F (f,3) int64``.
+
+    Vertex order is kept as in the file (ground truth by shared connectivity relies on it).
+    """
+    import meshio
+
+    path = Path(path)
+    try:
+        m = meshio.read(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: mesh file not found") from None
+    except Exception as e:  # meshio raises many kinds for malformed files
+        raise InputError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    tris = [c.data for c in m.cells if c.type == "triangle"]
+    if not tris:
+        raise MeshError(f"{path}: no triangles; give a triangle surface mesh")
+    V = np.asarray(m.points, dtype=np.float64)[:, :3]
+    F = np.concatenate(tris).astype(np.int64)
+    return V, F
+
+
+def write_surface(path: str | Path, V: np.ndarray, F: np.ndarray) -> None:
+    """Write ``V, F`` to ``path``; the format follows the suffix (same as the input's)."""
+    import meshio
+
+    meshio.write(Path(path), meshio.Mesh(np.asarray(V, float), [("triangle", np.asarray(F))]))
+
+
+def same_connectivity(a: str | Path, b: str | Path) -> bool:
+    """Whether two surface files have the same vertex count and identical face arrays."""
+    Va, Fa = read_surface(a)
+    Vb, Fb = read_surface(b)
+    return Va.shape == Vb.shape and Fa.shape == Fb.shape and bool(np.array_equal(Fa, Fb))
+
+
+def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Areas ``(f,)`` of the triangles ``F`` on vertices ``V``."""
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
+def closest_distances(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Distance ``(k,)`` from each point of ``P (k,3)`` to the surface ``(V, F)``.
+
+    Exact point-to-triangle (open3d's raycasting scene, float32); without open3d, the
+    distance to the nearest vertex (an upper bound, close for dense meshes).
+    """
+    try:
+        import open3d as o3d
+    except ImportError:
+        from scipy.spatial import cKDTree
+
+        return cKDTree(V).query(P)[0]
+    # float32 inside open3d: shift to the surface's centre so large coordinates keep their digits
+    c = V.mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((V - c).astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor((P - c).astype(np.float32))).numpy().astype(np.float64)
+
+
+def fit_rms(D: np.ndarray, F: np.ndarray, T: np.ndarray, G: np.ndarray) -> float:
+    """Symmetric RMS closest-point distance between ``(D, F)`` and ``(T, G)`` over diag(T)."""
+    d1 = closest_distances(D, T, G)
+    d2 = closest_distances(T, D, F)
+    d = np.concatenate([d1, d2])
+    return float(np.sqrt(np.mean(d * d)) / M.bbox_diagonal(T))
+
+
+def surface_scores(S: np.ndarray, F: np.ndarray, D: np.ndarray, T: np.ndarray, G: np.ndarray,
+                   ground_truth: bool = False) -> tuple[dict, dict]:
+    """Metrics dict (flat floats/ints) and per-triangle arrays for a deformed surface ``D``.
+
+    Keys follow the registration result: isometric_mean/max, scaled_isometric_mean/max,
+    conformal_mean/max, flipped (= surface_flipped, triangles), fit_rms, scale, gt_* when
+    ``ground_truth`` (requires ``T`` to share ``S``'s vertex order).
+    """
+    a0, a1 = triangle_areas(S, F), triangle_areas(D, F)
+    scale = float(np.sqrt(max(a1.sum(), 1e-300) / a0.sum()))
+    per = M.triangle_distortion(S, D, F, scale=scale)
+    out = M.summarize(per, a0 / a0.sum())
+    out["surface_flipped"] = out["flipped"]
+    out["scale"] = scale
+    out["fit_rms"] = fit_rms(D, F, T, G)
+    if ground_truth:
+        if T.shape != D.shape:
+            raise MeshError(f"ground truth needs the same vertex count: source {D.shape[0]}, target {T.shape[0]}")
+        out.update(M.ground_truth_error(D, T))
+    return out, per
