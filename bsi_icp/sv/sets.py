@@ -138,25 +138,23 @@ def project_C(A: np.ndarray, gamma) -> np.ndarray:
 
 
 def clamp_above_epigraph(s: np.ndarray, t: np.ndarray, w=1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Project (s, t) onto {(s', t'): s'_i ≤ t'} under ‖s'−s‖² + w (t'−t)².
+    """Project (s, t) onto {(s', t'): s'_i ≤ t'} under ‖s'−s‖² + w (t'−t)², w > 0.
 
-    ``s (..., n)``, ``t (...)``. Returns (s', t'). The answer clamps the k largest entries to
-    t' = (w t + Σ_{i≤k} s_(i)) / (w + k), for the k with s_(k) > t' ≥ s_(k+1).
+    ``s (..., n)``, ``t (...)``. Returns (s', t') with s' = min(s, t'). t' is the root of the
+    increasing h(τ) = w (τ − t) − Σ_i (s_i − τ)_+. For k = 0..n let
+    τ_k = (w t + Σ_{i≤k} s_(i)) / (w + k) (s sorted descending), the root of the linear piece
+    that clamps the k largest entries; since Σ_{i≤k}(s_(i) − τ) ≤ Σ_i (s_i − τ)_+, every τ_k is
+    ≤ the root and the right k attains it, so t' = max_k τ_k. This needs no tie handling, so
+    ties and rounding cannot leave (s, t) unprojected.
     """
     s = np.asarray(s, dtype=float)
     t = np.asarray(t, dtype=float)
     w = np.broadcast_to(np.asarray(w, dtype=float), t.shape)
-    order = np.sort(s, axis=-1)[..., ::-1]  # descending
     n = s.shape[-1]
-    csum = np.cumsum(order, axis=-1)
-    tp = t.copy()
-    done = t >= order[..., 0]
-    for k in range(1, n + 1):
-        cand = (w * t + csum[..., k - 1]) / (w + k)
-        nxt = order[..., k] if k < n else np.full(t.shape, -np.inf)
-        ok = (~done) & (order[..., k - 1] > cand) & (cand >= nxt)
-        tp = np.where(ok, cand, tp)
-        done = done | ok
+    order = np.sort(s, axis=-1)[..., ::-1]  # descending
+    csum = np.concatenate([np.zeros(t.shape + (1,)), np.cumsum(order, axis=-1)], axis=-1)
+    cand = (w[..., None] * t[..., None] + csum) / (w[..., None] + np.arange(n + 1))
+    tp = np.max(cand, axis=-1)
     return np.minimum(s, tp[..., None]), tp
 
 

@@ -11,6 +11,7 @@ block-diagonal product (no Python loop over blocks).
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -82,12 +83,23 @@ def lmi_rows(problem: StepProblem) -> tuple[list, list, list]:
 
 
 class ClarabelSolver:
-    """``solve(problem) -> StepResult`` with Clarabel's interior point method."""
+    """``solve(problem) -> StepResult`` with Clarabel's interior point method.
+
+    ``tol`` is the target gap/feasibility tolerance (status Solved). Degenerate step problems
+    (e.g. lscm, whose optimum makes eigenvalues of sym(R_jᵀA_j) and singular values coalesce,
+    so strict complementarity fails) can stall with a relative gap of ~1e-7 and end
+    AlmostSolved. That is accepted only when Clarabel's reduced tolerances, tightened here to
+    ``almost_tol`` (its defaults are 5e-5 / 1e-4), are met and the violation measured from x
+    by :meth:`StepProblem.worst_violation` is ≤ ``almost_tol``; the result then has status
+    ``almost_solved``, ``info['gap']`` and a warning is issued. ``almost_tol=0`` rejects it.
+    """
 
     name = "clarabel"
 
-    def __init__(self, verbose: bool = False, tol: float = 1e-8, max_iter: int = 200, **settings):
+    def __init__(self, verbose: bool = False, tol: float = 1e-8, max_iter: int = 200,
+                 almost_tol: float = 1e-6, **settings):
         self.verbose, self.tol, self.max_iter, self.settings = verbose, tol, max_iter, settings
+        self.almost_tol = almost_tol
 
     def assemble(self, problem: StepProblem):
         """(P_upper, q, A, b, cone list) in Clarabel's form."""
@@ -121,6 +133,8 @@ class ClarabelSolver:
         st.verbose = self.verbose
         st.max_iter = self.max_iter
         st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = self.tol
+        if self.almost_tol > 0:
+            st.reduced_tol_gap_abs = st.reduced_tol_gap_rel = st.reduced_tol_feas = self.almost_tol
         for key, val in self.settings.items():
             setattr(st, key, val)
         t1 = time.perf_counter()
@@ -128,12 +142,21 @@ class ClarabelSolver:
         sol = solver.solve()
         t2 = time.perf_counter()
         status = str(sol.status)
-        if "Infeasible" in status:
+        if "PrimalInfeasible" in status:  # DualInfeasible means unbounded: a SolverError below
             raise InfeasibleError(f"clarabel: the step problem is infeasible (status {status})")
-        if status != "Solved":
-            raise SolverError(f"clarabel did not solve the step problem: status {status} after "
-                              f"{sol.iterations} iterations ({problem.m} blocks, {problem.N} unknowns)")
         x = np.asarray(sol.x)
-        return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+        gap = abs(sol.obj_val - sol.obj_val_dual) / max(1.0, abs(sol.obj_val))
+        worst = problem.worst_violation(x) if status in ("Solved", "AlmostSolved") else np.inf
+        out_status = "solved"
+        if status == "AlmostSolved" and self.almost_tol > 0 and gap <= self.almost_tol \
+                and worst <= self.almost_tol:
+            out_status = "almost_solved"
+            warnings.warn(f"clarabel: AlmostSolved accepted (relative gap {gap:.1e}, measured "
+                          f"violation {worst:.1e}, both ≤ {self.almost_tol:g})", stacklevel=2)
+        elif status != "Solved":
+            raise SolverError(f"clarabel did not solve the step problem: status {status} after "
+                              f"{sol.iterations} iterations (relative gap {gap:.1e}, {problem.m} blocks, "
+                              f"{problem.N} unknowns); try ClarabelSolver(tol=1e-7) or another backend")
+        return StepResult(x=x, objective=problem.objective(x), status=out_status, backend=self.name,
                           build_s=t1 - t0, solve_s=t2 - t1, iterations=int(sol.iterations),
-                          info={"worst_violation": problem.worst_violation(x)})
+                          info={"worst_violation": worst, "gap": gap, "clarabel_status": status})

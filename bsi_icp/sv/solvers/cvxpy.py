@@ -1,0 +1,133 @@
+"""Exact backend through cvxpy: a StepProblem as one cvxpy model, handed to any conic solver.
+
+The model has a single vector variable x (N,):
+
+    minimize    ½ quad_form(x, P) + qᵀx + c
+    subject to  Aeq x = beq,  Ain x ≤ bin,
+                reshape(K_up x + k_up, (k, 2d, 2d)) ⪰ 0     one batched PSD constraint (eq. 5)
+                reshape(K_lo x + k_lo, (k, d, d))  ⪰ 0      one batched PSD constraint (eq. 7)
+
+where vec(M_j) = C_j [vec A_j; bound_j] with the LMI coefficient tensors of
+:mod:`bsi_icp.sv.sets`, so K = blockdiag(C_j) Z is one sparse product (Z stacks the rows of J and
+of the bound's G per block, as in the clarabel backend). cvxpy ≥ 1.6 accepts an N-d expression
+in a PSD constraint as a batch of cones, so there is no Python loop over blocks.
+
+Status: ``optimal`` is accepted; ``infeasible``/``infeasible_inaccurate`` raise
+InfeasibleError; anything else raises SolverError naming the status. The one exception is the
+policy of the clarabel backend for degenerate problems: with CLARABEL, its reduced tolerances
+are tightened to ``almost_tol`` (so ``optimal_inaccurate`` means a gap ≤ ``almost_tol``), and
+``optimal_inaccurate`` is accepted, with status ``almost_solved`` and a warning, only when
+the violation measured from x is ≤ ``almost_tol`` too. ``almost_tol=0`` rejects it.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+
+from ...errors import InfeasibleError, SolverError
+from .. import sets
+from ..step import Bound, StepProblem, StepResult
+from .clarabel import _block_diag, _stacked
+
+
+def lmi_affine(problem: StepProblem, bound: Bound, which: str) -> tuple[sp.csr_matrix, np.ndarray, int]:
+    """Sparse ``K (k s², N)`` and ``k0 (k s²,)`` with vec(M_j) = (K x + k0) rows for block j.
+
+    ``which`` is ``"upper"`` (M_j = [[Γ_j I, A_j], [A_jᵀ, Γ_j I]], s = 2d) or ``"lower"``
+    (M_j = sym(R_jᵀ A_j) − γ_j I, s = d). Row-major vec of each s×s matrix.
+    """
+    d = problem.d
+    k = len(bound.idx)
+    Z, z0 = _stacked(problem, bound)
+    if which == "upper":
+        s = 2 * d
+        C = sets.upper_lmi_coefficients(d).reshape(s * s, d * d + 1)
+        Bd = _block_diag(np.broadcast_to(C, (k,) + C.shape))
+    else:
+        s = d
+        R = problem.rotations()[bound.idx]
+        Bd = _block_diag(sets.lower_lmi_coefficients(R).reshape(k, s * s, d * d + 1))
+    return sp.csr_matrix(Bd @ Z), Bd @ z0, s
+
+
+class CvxpySolver:
+    """``solve(problem) -> StepResult`` through cvxpy with conic solver ``solver``."""
+
+    def __init__(self, solver: str = "CLARABEL", verbose: bool = False, almost_tol: float = 1e-6, **opts):
+        import cvxpy as cp
+
+        solver = solver.upper()
+        if solver not in cp.installed_solvers():
+            from ...errors import ConfigError
+
+            raise ConfigError(f"cvxpy solver {solver!r} is not installed; installed: "
+                              f"{', '.join(cp.installed_solvers())}")
+        # the batched (3-d) LMI expressions need the SciPy canonicalization backend; naming it
+        # avoids cvxpy's fallback warning
+        opts.setdefault("canon_backend", cp.SCIPY_CANON_BACKEND)
+        self.almost_tol = almost_tol if solver == "CLARABEL" else 0.0
+        if self.almost_tol > 0:
+            for key in ("reduced_tol_gap_abs", "reduced_tol_gap_rel", "reduced_tol_feas"):
+                opts.setdefault(key, self.almost_tol)
+        self.solver, self.verbose, self.opts = solver, verbose, opts
+        self.name = "cvxpy" if solver == "CLARABEL" else f"cvxpy:{solver}"
+
+    def model(self, problem: StepProblem):
+        """(cvxpy.Problem, x variable) for ``problem``."""
+        import cvxpy as cp
+
+        x = cp.Variable(problem.N, name="x")
+        P = sp.csc_matrix(problem.P)
+        obj = problem.q @ x + problem.c
+        if P.nnz:
+            obj = obj + 0.5 * cp.quad_form(x, P, assume_PSD=True)
+        cons = []
+        if problem.Aeq is not None and problem.Aeq.shape[0]:
+            cons.append(sp.csr_matrix(problem.Aeq) @ x == problem.beq)
+        if problem.Ain is not None and problem.Ain.shape[0]:
+            cons.append(sp.csr_matrix(problem.Ain) @ x <= problem.bin)
+        for which in ("upper", "lower"):
+            bound = getattr(problem, which)
+            if bound is None or not len(bound.idx):
+                continue
+            K, k0, s = lmi_affine(problem, bound, which)
+            M = cp.reshape(K @ x + k0, (len(bound.idx), s, s), order="C")
+            cons.append(M >> 0)
+        return cp.Problem(cp.Minimize(obj), cons), x
+
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        import cvxpy as cp
+
+        t0 = time.perf_counter()
+        prob, x = self.model(problem)
+        t1 = time.perf_counter()
+        try:
+            prob.solve(solver=self.solver, verbose=self.verbose, **self.opts)
+        except cp.error.SolverError as exc:
+            raise SolverError(f"{self.name}: the conic solver failed on the step problem ({exc}); "
+                              "try another backend") from exc
+        t2 = time.perf_counter()
+        status = prob.status
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            raise InfeasibleError(f"{self.name}: the step problem is infeasible (status {status})")
+        xv = None if x.value is None else np.asarray(x.value, dtype=float)
+        out_status = "solved"
+        if status == cp.OPTIMAL_INACCURATE and self.almost_tol > 0 and xv is not None \
+                and problem.worst_violation(xv) <= self.almost_tol:
+            out_status = "almost_solved"
+            warnings.warn(f"{self.name}: optimal_inaccurate accepted (gap ≤ {self.almost_tol:g} by the "
+                          f"solver, measured violation {problem.worst_violation(xv):.1e})", stacklevel=2)
+        elif status != cp.OPTIMAL or xv is None:
+            raise SolverError(f"{self.name} did not solve the step problem: status {status} "
+                              f"({problem.m} blocks, {problem.N} unknowns)")
+        compile_s = float(getattr(prob, "compilation_time", None) or 0.0)
+        stats = prob.solver_stats
+        return StepResult(x=xv, objective=problem.objective(xv), status=out_status, backend=self.name,
+                          build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
+                          iterations=int(stats.num_iters or 0) if stats is not None else 0,
+                          info={"worst_violation": problem.worst_violation(xv),
+                                "solver_status": status, "cvxpy_objective": float(prob.value)})
