@@ -90,24 +90,23 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["cage"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    hS = hks_mod.hks(SV, S.F, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
-    hT = hks_mod.hks(T.V, T.F if len(T.F) else None, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
+    # one common time grid, so that the two signatures are comparable
+    hS, hT = hks_mod.hks_pair(SV, S.F, T.V, T.F if len(T.F) else None, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
     timings["hks"] = time.perf_counter() - t0
 
-    matcher = corr_mod.Matcher(S.F, T.V, T.F, hS, hT, options=corr_mod.MatchOptions(
-        hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, reject_angle=cfg.reject_angle))
-    lm = corr_mod.load_landmarks(cfg.landmarks, n_source=len(S.V), target_V=T.V) if cfg.landmarks else None
+    scene = corr_mod.target_index(T.V, T.F if len(T.F) else None)
+    TF = T.F if len(T.F) else None
+    lm = corr_mod.load_landmarks(cfg.landmarks, len(S.V), T.V) if cfg.landmarks else None
+    opts = corr_mod.CorrespondenceOptions(
+        hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
+        normalize=True, landmarks=lm, landmark_weight=cfg.landmark_weight / max(len(lm), 1) if lm else 0.0,
+        landmark_decay=cfg.landmark_decay)
     diag = metrics.bbox_diagonal(T.V)
 
     def match(surf: np.ndarray, n: int):
-        corr = matcher.match(surf)
-        quad = corr.quadratic(W)
-        norm = 1.0 / (max(corr.total_weight, 1e-300) * diag ** 2)
-        quad = quad * norm
-        if lm is not None and cfg.landmark_weight > 0:
-            wl = cfg.landmark_weight * cfg.landmark_decay ** n
-            quad = quad + lm.quadratic(W) * (wl / (len(lm) * diag ** 2))
-        return quad, corr.stats, corr
+        # f_fit is a mean over each direction's pairs, in units of the target's diagonal
+        corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
+        return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
 
     bar = _progress(progress, cfg)
     state = run_icp(cage, W, match, cfg, progress=bar, surface_faces=S.F, rest_surface=SV)
@@ -124,8 +123,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary = metrics.summarize(per, cage.volumes)
     tri = metrics.triangle_distortion(SV, deformed, S.F)
     summary["surface_flipped"] = int(tri["flipped"].sum())
-    final = matcher.match(deformed)
-    summary["fit_rms"] = float(final.stats.get("rms_symmetric", np.nan)) / diag
+    plain = corr_mod.CorrespondenceOptions(hks_weights=False, reject_distance=None, max_angle=None)
+    final = corr_mod.correspondences(deformed, S.F, T.V, TF, scene, options=plain)
+    summary["fit_rms"] = float(final.stats["rms_distance"]) / diag
     summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
     summary["scale"] = float(scale if scale is not None else vol_scale)
     summary["k_final"] = float(state.k) if cfg.method == "bsi" else None
@@ -139,7 +139,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["total"] = time.perf_counter() - t_all
     per_tet = {k: per[k] for k in ("sigma_min", "sigma_max", "det", "isometric", "scaled_isometric",
                                     "conformal", "flipped")}
-    corr_arrays = final.arrays() if hasattr(final, "arrays") else {}
+    last = state.last_match
+    corr_arrays = {k: getattr(last, k) for k in ("fwd_src", "fwd_pts", "fwd_w", "bwd_tgt", "bwd_pts",
+                                                 "bwd_corners", "bwd_bary", "bwd_w", "lm_src", "lm_pts", "lm_w")} \
+        if last is not None else {}
     return RegistrationResult(
         method=cfg.method, source_V=S.V, source_F=S.F, target_V=T.V, target_F=T.F, deformed_V=deformed,
         cage_V=cage.V, cage_U=state.U, cage_T=cage.T, alignment=al.matrix, scale=summary["scale"],

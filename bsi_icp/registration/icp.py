@@ -62,7 +62,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     """
     state = ICPState(U=cage.V.copy())
     solver = get_solver(cfg.solver) if cfg.method == "bsi" else get_solver("direct")
-    prev_fit = None
+    prev_fit, warm = None, None
     for n in range(cfg.iterations):
         t0 = time.perf_counter()
         surf = W @ state.U
@@ -80,7 +80,8 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
             tmpl = pb.build(cage, "arap", Space("none"), extra=extra,
                             weights={"aaap": cfg.lambda_smooth, "arap": state.lambda_r})
             x0 = tmpl.initial_x(state.U)
-        res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0)
+        res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0, warm=warm)
+        warm = res.solver_state  # duals carry over: the cones change little between iterations
         t2 = time.perf_counter()
         state.U = tmpl.U(res.x)
         if "s" in tmpl.layout.names:

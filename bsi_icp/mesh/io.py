@@ -1,0 +1,303 @@
+"""Load, validate, repair and save surfaces (and tet meshes).
+
+Surfaces: PLY, OBJ, OFF, STL, VTK, VTU (read and written with meshio; polygons are fan
+triangulated), point clouds: PLY without faces, XYZ (``x y z`` per line) or any of the surface
+formats without faces. Tet meshes: any meshio volume format (vtu, vtk, msh, mesh, ...).
+
+Validation rejects, with the file named in the message: a missing file, an unknown format,
+an unreadable file, an empty mesh, NaN or infinite coordinates, faces that index past the
+vertex list. Repairs (pymeshlab, reported in ``Surface.repairs``): duplicate vertices,
+duplicate faces, zero-area faces, non-manifold edges, unreferenced vertices. A mesh that needs
+none of them is returned exactly as stored in the file (vertex count and order unchanged),
+so ground truth by shared connectivity survives loading; after a repair, ``vertex_map[i]``
+is the file index of vertex i.
+
+Every write is atomic: a temp file in the destination folder, then ``os.replace``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, MeshError
+
+SURFACE_FORMATS = {".ply": "ply", ".obj": "obj", ".off": "off", ".stl": "stl", ".vtk": "vtk",
+                   ".vtu": "vtu", ".xyz": "xyz"}
+TET_FORMATS = {".vtu": "vtu", ".vtk": "vtk", ".msh": "gmsh", ".mesh": "medit", ".xdmf": "xdmf",
+               ".ele": "tetgen", ".node": "tetgen"}
+_VOLUME_CELLS = ("tetra", "hexahedron", "wedge", "pyramid", "tetra10", "hexahedron20")
+
+
+@dataclass
+class Surface:
+    """A loaded surface ``V (n, 3) float64``, ``F (m, 3) int64`` (``(0, 3)`` for a point cloud).
+
+    ``repairs`` lists what was repaired (empty when the file was used as is) and
+    ``vertex_map (n,)`` the file index of each vertex (identity when nothing was repaired).
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    path: Path
+    repairs: list[str] = field(default_factory=list)
+    is_point_cloud: bool = False
+    vertex_map: np.ndarray | None = None
+
+    @property
+    def format(self) -> str:
+        return self.path.suffix.lower()
+
+
+# ------------------------------------------------------------------------------ reading
+def _check_path(path, formats: dict, kind: str) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a {kind} file")
+    if path.suffix.lower() not in formats:
+        raise InputError(f"{path}: unknown {kind} format '{path.suffix}'; use one of "
+                         f"{', '.join(sorted(formats))}")
+    return path
+
+
+def _read_meshio(path: Path, fmt: str):
+    from meshio._helpers import reader_map  # meshio.read() exits the process on a bad file
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return reader_map[fmt](str(path))
+    except Exception as e:  # meshio raises many types for malformed files
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: {msg}") from None
+
+
+def _triangles(cells) -> np.ndarray:
+    """Triangles from meshio cell blocks; quads and polygons fan triangulated."""
+    tris = []
+    for block in cells:
+        data = np.asarray(block.data)
+        if block.type == "triangle":
+            tris.append(data)
+        elif block.type in ("quad", "polygon") or block.type.startswith("polygon"):
+            k = data.shape[1]
+            for a in range(1, k - 1):
+                tris.append(data[:, [0, a, a + 1]])
+    if not tris:
+        return np.zeros((0, 3), dtype=np.int64)
+    return np.concatenate(tris).astype(np.int64)
+
+
+def _read_xyz(path: Path) -> np.ndarray:
+    try:
+        V = np.loadtxt(path, dtype=float, ndmin=2, comments="#")
+    except ValueError as e:
+        raise InputError(f"{path}: cannot read as XYZ (x y z per line): {e}") from None
+    if V.size and V.shape[1] < 3:
+        raise InputError(f"{path}: XYZ lines need 3 coordinates, found {V.shape[1]}")
+    return V[:, :3] if V.size else np.zeros((0, 3))
+
+
+def _validate(path: Path, V: np.ndarray, F: np.ndarray) -> None:
+    if len(V) == 0:
+        raise MeshError(f"{path}: empty mesh (no vertices)")
+    bad = ~np.isfinite(V).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise MeshError(f"{path}: {int(bad.sum())} vertices have NaN or infinite coordinates, "
+                        f"first is vertex {i}; fix or remove them")
+    if len(F):
+        out = (F < 0).any(axis=1) | (F >= len(V)).any(axis=1)
+        if out.any():
+            j = int(np.flatnonzero(out)[0])
+            raise MeshError(f"{path}: face {j} {F[j].tolist()} indexes past the vertex list "
+                            f"(0..{len(V) - 1}); {int(out.sum())} such faces")
+
+
+def load_surface(path, allow_point_cloud: bool = True, repair: bool = True) -> Surface:
+    """Read, validate and (when needed) repair a surface or point cloud. See the module doc."""
+    path = _check_path(path, SURFACE_FORMATS, "surface")
+    fmt = SURFACE_FORMATS[path.suffix.lower()]
+    if fmt == "xyz":
+        V, F = _read_xyz(path), np.zeros((0, 3), dtype=np.int64)
+    else:
+        m = _read_meshio(path, fmt)
+        V = np.asarray(m.points, dtype=np.float64)
+        F = _triangles(m.cells)
+        if len(F) == 0 and any(c.type in _VOLUME_CELLS for c in m.cells):
+            raise MeshError(f"{path}: holds volume cells but no triangles; a surface is expected "
+                            f"(load a cage with load_tetmesh)")
+    if V.size == 0:
+        raise MeshError(f"{path}: empty mesh (no vertices)")
+    if V.ndim != 2 or V.shape[1] not in (2, 3):
+        raise MeshError(f"{path}: vertices have shape {V.shape}, expected (n, 3)")
+    if V.size and V.shape[1] == 2:
+        V = np.c_[V, np.zeros(len(V))]
+    V = np.ascontiguousarray(V.reshape(-1, 3), dtype=np.float64)
+    _validate(path, V, F)
+    if len(F) == 0:
+        if not allow_point_cloud:
+            raise MeshError(f"{path}: has no faces (a point cloud); a triangle mesh is needed here")
+        return Surface(V, F, path, [], True, np.arange(len(V)))
+    surf = Surface(V, F, path, [], False, np.arange(len(V)))
+    if repair:
+        surf = repair_surface(surf)
+    return surf
+
+
+# ------------------------------------------------------------------------------- repair
+def mesh_defects(V: np.ndarray, F: np.ndarray) -> dict:
+    """Counts of what ``repair_surface`` fixes: duplicate vertices (equal coordinates, both
+    referenced), duplicate faces (same vertex set), zero-area faces (repeated index or area
+    ≤ 1e-14·diag²), non-manifold edges (in more than two faces), unreferenced vertices."""
+    out = {}
+    ref = np.zeros(len(V), bool)
+    ref[F.ravel()] = True
+    Vr = V[ref]
+    out["duplicate_vertices"] = int(len(Vr) - len(np.unique(Vr, axis=0)))
+    out["duplicate_faces"] = int(len(F) - len(np.unique(np.sort(F, axis=1), axis=0)))
+    out["zero_area_faces"] = int(zero_area_faces(V, F).sum())
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, cnt = np.unique(E, axis=0, return_counts=True)
+    out["non_manifold_edges"] = int((cnt > 2).sum())
+    out["unreferenced_vertices"] = int((~ref).sum())
+    return out
+
+
+def zero_area_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Mask ``(m,)`` of faces with a repeated vertex or area ≤ 1e-14·(bbox diagonal)²."""
+    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
+    return rep | (a <= 1e-14 * diag * diag)
+
+
+def repair_surface(surf: Surface) -> Surface:
+    """Repair the defects ``mesh_defects`` finds (pymeshlab); unchanged when there are none."""
+    import pymeshlab as ml
+
+    d = mesh_defects(surf.V, surf.F)
+    if not any(d.values()):
+        return surf
+    V, F, vmap = surf.V, surf.F, surf.vertex_map if surf.vertex_map is not None else np.arange(len(surf.V))
+    repairs = []
+    zero = zero_area_faces(V, F)
+    if zero.any():  # our own threshold: pymeshlab's null-face filter only removes exact zeros
+        F = F[~zero]
+        repairs.append(f"removed {int(zero.sum())} zero-area faces")
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32),
+                        v_scalar_array=vmap.astype(np.float64)))
+
+    def counts():
+        m = ms.current_mesh()
+        return m.vertex_number(), m.face_number()
+
+    steps = [("meshing_remove_duplicate_vertices", "merged {dv} duplicate vertices"),
+             ("meshing_remove_duplicate_faces", "removed {df} duplicate faces"),
+             ("meshing_remove_null_faces", "removed {df} zero-area faces"),
+             ("meshing_repair_non_manifold_edges", "removed {df} faces at {nm} non-manifold edges"),
+             ("meshing_remove_unreferenced_vertices", "removed {dv} unreferenced vertices")]
+    for name, text in steps:
+        nv0, nf0 = counts()
+        ms.apply_filter(name)
+        nv1, nf1 = counts()
+        if (nv0, nf0) != (nv1, nf1):
+            repairs.append(text.format(dv=nv0 - nv1, df=nf0 - nf1, nm=d["non_manifold_edges"]))
+    m = ms.current_mesh()
+    V2 = np.ascontiguousarray(m.vertex_matrix(), dtype=np.float64)
+    F2 = np.ascontiguousarray(m.face_matrix(), dtype=np.int64)
+    vmap2 = np.rint(m.vertex_scalar_array()).astype(np.int64)
+    if len(F2) == 0:
+        raise MeshError(f"{surf.path}: no valid faces left after repair ({'; '.join(repairs)})")
+    return Surface(V2, F2, surf.path, surf.repairs + repairs, False, vmap2)
+
+
+# ------------------------------------------------------------------------------ writing
+def _atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_path)`` for a temp file next to ``path``, then rename it over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def save_surface(path, V: np.ndarray, F: np.ndarray | None = None) -> Path:
+    """Write ``V (n, 3)``, ``F (m, 3)`` in the format the suffix names (atomic)."""
+    import meshio
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in SURFACE_FORMATS:
+        raise InputError(f"{path}: unknown surface format '{path.suffix}'; use one of "
+                         f"{', '.join(sorted(SURFACE_FORMATS))}")
+    fmt = SURFACE_FORMATS[ext]
+    V = np.asarray(V, dtype=np.float64)
+    F = np.zeros((0, 3), np.int64) if F is None else np.asarray(F, dtype=np.int64)
+    if fmt == "xyz":
+        _atomic_write(path, lambda p: np.savetxt(p, V, fmt="%.17g"))
+        return path
+    if fmt == "ply":  # PLY stores 32-bit indices
+        F = F.astype(np.int32)
+    cells = [("triangle", F)] if len(F) else ([("vertex", np.arange(len(V))[:, None])] if fmt in ("vtk", "vtu") else [])
+    mesh = meshio.Mesh(V, cells)
+    if fmt == "stl" and not len(F):
+        raise InputError(f"{path}: STL cannot store a point cloud; use .ply or .xyz")
+
+    def write(p):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(str(p), mesh, file_format=fmt)
+
+    _atomic_write(path, write)
+    return path
+
+
+# ----------------------------------------------------------------------------- tet meshes
+def load_tetmesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a tet mesh: ``V (n, 3) float64``, ``T (m, 4) int64`` (the 'tetra' cells)."""
+    path = _check_path(path, TET_FORMATS, "tet mesh")
+    m = _read_meshio(path, TET_FORMATS[path.suffix.lower()])
+    V = np.ascontiguousarray(m.points, dtype=np.float64)
+    tets = [np.asarray(c.data) for c in m.cells if c.type == "tetra"]
+    if not tets:
+        kinds = sorted({c.type for c in m.cells}) or ["none"]
+        raise MeshError(f"{path}: holds no tetrahedra (cells: {', '.join(kinds)}); a tet mesh "
+                        f"is needed here, not a surface")
+    T = np.concatenate(tets).astype(np.int64)
+    if V.shape[1] != 3:
+        raise MeshError(f"{path}: vertices have shape {V.shape}, expected (n, 3)")
+    _validate(path, V, T)
+    return V, T
+
+
+def save_tetmesh(path, V: np.ndarray, T: np.ndarray, cell_data: dict | None = None) -> Path:
+    """Write a tet mesh with per-tet arrays ``cell_data[name] (m,)`` or ``(m, c)`` (atomic)."""
+    import meshio
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in TET_FORMATS:
+        raise InputError(f"{path}: unknown tet mesh format '{path.suffix}'; use .vtu")
+    T = np.asarray(T, dtype=np.int64)
+    cd = {k: [np.asarray(v)] for k, v in (cell_data or {}).items()}
+    for k, v in cd.items():
+        if len(v[0]) != len(T):
+            raise InputError(f"cell_data '{k}' has {len(v[0])} values for {len(T)} tets")
+    mesh = meshio.Mesh(np.asarray(V, dtype=np.float64), [("tetra", T)], cell_data=cd)
+    _atomic_write(path, lambda p: meshio.write(str(p), mesh, file_format=TET_FORMATS[ext]))
+    return path

@@ -1,0 +1,222 @@
+"""Initial alignment of a source surface S into a target T by a similarity x ↦ s R x + t.
+
+``similarity``: centre both on their centroids, scale by the ratio of RMS radii, and try the
+24 proper rotations that map the PCA frame of S onto the PCA frame of T up to axis signs and
+order (this covers every sign hypothesis; orders matter when principal values are close).
+Each hypothesis is refined by a symmetric similarity ICP (closest points both ways, pairs
+beyond 2.5× the median distance trimmed, Umeyama's closed form); the one with the smallest
+symmetric RMS of closest-point distances wins.
+``global``: S pre-scaled by the RMS-radius ratio, open3d FPFH features + RANSAC (rigid), then
+the same similarity ICP; the better of that and the ``similarity`` result is kept.
+``none``: the identity.
+
+All fits use up to ``max_points`` samples of each vertex set, drawn with ``seed``; the same
+inputs and seed give the same matrix. ``rmse`` is the symmetric RMS of exact point-to-surface
+distances over all vertices (vertex of S to T and vertex of T to S) after alignment,
+``fitness`` the fraction of those distances below 1% of T's bounding-box diagonal.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import ConfigError
+from ..mesh.closest import SurfaceIndex
+from ..sv.polar import closest_rotation
+
+METHODS = ("similarity", "global", "none")
+
+
+@dataclass
+class Alignment:
+    """``matrix (4, 4)`` = [s R | t] with det R = +1 mapping source into target; ``scale`` s,
+    ``rmse`` symmetric RMS distance after alignment, ``fitness`` in [0, 1], ``method``."""
+
+    matrix: np.ndarray
+    scale: float
+    rmse: float
+    fitness: float
+    method: str
+    rmse_relative: float = float("nan")  # rmse / diagonal of T's bounding box
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return self.matrix[:3, :3] / self.scale
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self.matrix[:3, 3]
+
+    def apply(self, V: np.ndarray) -> np.ndarray:
+        """The aligned points ``s R V + t``: ``(n, 3)``."""
+        return np.asarray(V, float) @ self.matrix[:3, :3].T + self.matrix[:3, 3]
+
+
+def _similarity(scale, R, t):
+    M = np.eye(4)
+    M[:3, :3] = scale * R
+    M[:3, 3] = t
+    return M
+
+
+def umeyama(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    """Weighted least-squares similarity ``Y ≈ s R X + t`` (Umeyama 1991), det R = +1."""
+    w = np.ones(len(X)) if w is None else np.asarray(w, float)
+    w = w / w.sum()
+    mx, my = w @ X, w @ Y
+    Xc, Yc = X - mx, Y - my
+    C = (Yc * w[:, None]).T @ Xc
+    U, S, Vt = np.linalg.svd(C)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
+    R = U @ D @ Vt
+    var = float(w @ (Xc ** 2).sum(axis=1))
+    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
+    return s, R, my - s * R @ mx
+
+
+def similarity_icp(X: np.ndarray, Y: np.ndarray, M0: np.ndarray, iters: int = 40,
+                   trim: float = 2.5, tree_Y: cKDTree | None = None) -> tuple[np.ndarray, float]:
+    """Symmetric similarity ICP of point sets ``X`` into ``Y`` from ``M0 (4, 4)``:
+    returns the matrix and the final symmetric RMS of nearest-point distances."""
+    tree_Y = tree_Y or cKDTree(Y)
+    M = M0.copy()
+    prev = np.inf
+    rms = np.inf
+    for _ in range(iters):
+        Xm = X @ M[:3, :3].T + M[:3, 3]
+        d1, i1 = tree_Y.query(Xm)
+        d2, i2 = cKDTree(Xm).query(Y)
+        rms = float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
+        k1 = d1 <= trim * np.median(d1) + 1e-300
+        k2 = d2 <= trim * np.median(d2) + 1e-300
+        src = np.concatenate([X[k1], X[i2[k2]]])
+        dst = np.concatenate([Y[i1[k1]], Y[k2]])
+        s, R, t = umeyama(src, dst)
+        M = _similarity(s, R, t)
+        if abs(prev - rms) <= 1e-6 * max(rms, 1e-300):
+            break
+        prev = rms
+    Xm = X @ M[:3, :3].T + M[:3, 3]
+    d1, _ = tree_Y.query(Xm)
+    d2, _ = cKDTree(Xm).query(Y)
+    return M, float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
+
+
+def _proper_signed_permutations() -> list[np.ndarray]:
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            Q = np.zeros((3, 3))
+            Q[np.arange(3), perm] = signs
+            if np.linalg.det(Q) > 0:
+                out.append(Q)
+    return out
+
+
+def _pca(X):
+    c = X.mean(axis=0)
+    evals, evecs = np.linalg.eigh(np.cov((X - c).T))
+    return c, evecs[:, ::-1]
+
+
+def _sample(V, n, rng):
+    if len(V) <= n:
+        return V
+    return V[np.sort(rng.choice(len(V), n, replace=False))]
+
+
+def _similarity_init(X, Y, tree_Y):
+    cX, PX = _pca(X)
+    cY, PY = _pca(Y)
+    rX = np.sqrt(np.mean(np.sum((X - cX) ** 2, axis=1)))
+    rY = np.sqrt(np.mean(np.sum((Y - cY) ** 2, axis=1)))
+    s0 = rY / rX
+    # a short ICP on a quarter of the points ranks the 24 hypotheses; the best 3 are refined
+    Xq, Yq = X[::4], Y[::4]
+    tree_q = cKDTree(Yq)
+    ranked = []
+    for Q in _proper_signed_permutations():
+        R = PY @ Q @ PX.T
+        if np.linalg.det(R) < 0:  # PCA frames may be left-handed; keep rotations proper
+            R = PY @ Q @ np.diag([1, 1, -1.0]) @ PX.T
+        ranked.append(similarity_icp(Xq, Yq, _similarity(s0, R, cY - s0 * R @ cX), iters=15, tree_Y=tree_q))
+    order = sorted(range(len(ranked)), key=lambda i: (ranked[i][1], i))
+    best = None
+    for i in order[:3]:
+        M, rms = similarity_icp(X, Y, ranked[i][0], tree_Y=tree_Y)
+        if best is None or rms < best[1] - 1e-12 * rms:
+            best = (M, rms)
+    return best
+
+
+def _global_init(X, Y, tree_Y, seed):
+    import open3d as o3d
+
+    cX, cY = X.mean(axis=0), Y.mean(axis=0)
+    rX = np.sqrt(np.mean(np.sum((X - cX) ** 2, axis=1)))
+    rY = np.sqrt(np.mean(np.sum((Y - cY) ** 2, axis=1)))
+    s0 = rY / rX
+    Xs = (X - cX) * s0 + cY
+    voxel = 0.05 * rY
+
+    def prep(P):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+        pc = pc.voxel_down_sample(voxel)
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        f = o3d.pipelines.registration.compute_fpfh_feature(
+            pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+        return pc, f
+
+    reg = o3d.pipelines.registration
+    o3d.utility.random.seed(int(seed))
+    (ps, fs), (pt, ft) = prep(Xs), prep(Y)
+    res = reg.registration_ransac_based_on_feature_matching(
+        ps, pt, fs, ft, True, 1.5 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
+        reg.RANSACConvergenceCriteria(100000, 0.999))
+    T = np.asarray(res.transformation)
+    pre = _similarity(s0, np.eye(3), cY - s0 * cX)
+    return similarity_icp(X, Y, T @ pre, tree_Y=tree_Y)
+
+
+def align(S_V: np.ndarray, S_F: np.ndarray | None, T_V: np.ndarray, T_F: np.ndarray | None,
+          method: str = "similarity", seed: int = 0, max_points: int = 2000) -> Alignment:
+    """Similarity bringing S into register with T (see the module docstring)."""
+    if method not in METHODS:
+        raise ConfigError(f"align.method: unknown '{method}'; use one of {', '.join(METHODS)}")
+    S_V = np.asarray(S_V, float)
+    T_V = np.asarray(T_V, float)
+    if method == "none":
+        M = np.eye(4)
+    else:
+        rng = np.random.default_rng(seed)
+        X, Y = _sample(S_V, max_points, rng), _sample(T_V, max_points, rng)
+        tree_Y = cKDTree(Y)
+        M, rms = _similarity_init(X, Y, tree_Y)
+        if method == "global":
+            Mg, rg = _global_init(X, Y, tree_Y, seed)
+            if rg < rms:
+                M = Mg
+        # final polish on all vertices
+        M, _ = similarity_icp(S_V, T_V, M, iters=20)
+    s = float(np.cbrt(np.linalg.det(M[:3, :3])))
+    R = closest_rotation(M[:3, :3][None] / s)[0]
+    M = _similarity(s, R, M[:3, 3])
+    rmse, fit, rel = symmetric_fit(M, S_V, S_F, T_V, T_F)
+    return Alignment(M, s, rmse, fit, method, rel)
+
+
+def symmetric_fit(M, S_V, S_F, T_V, T_F) -> tuple[float, float, float]:
+    """(symmetric RMS of exact point-to-surface distances, fitness, RMS / T's diagonal)."""
+    A = S_V @ M[:3, :3].T + M[:3, 3]
+    d1 = SurfaceIndex(T_V, T_F).query(A).dist
+    d2 = SurfaceIndex(A, S_F).query(T_V).dist
+    diag = float(np.linalg.norm(np.ptp(T_V, axis=0)))
+    rmse = float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
+    fit = float(np.mean(np.concatenate([d1, d2]) <= 0.01 * diag))
+    return rmse, fit, rmse / diag

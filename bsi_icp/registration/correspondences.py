@@ -1,0 +1,256 @@
+"""Bidirectional, HKS-weighted correspondences between Φ(S) and T, as a quadratic in the cage.
+
+Per ICP iteration (paper eq. 16):
+
+    f_fit² = Σ_p w_p ‖p − p'‖² + Σ_q w_q ‖q − q'‖² + λ_L Σ_l ‖s_l − t_l‖²
+
+* p = Φ(S) vertex i = (W U)_i, p' its exact closest point on T (fixed this iteration);
+* q a vertex of T, q' = Σ_k β_k Φ(S)[f_k] its closest point on the deformed triangle f, with
+  β fixed this iteration so q' = Σ_k β_k (W U)_{f_k} stays linear in U;
+* landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l.
+
+Weights: w = exp(−‖h(x) − h(x')‖² / σ²) with h the scale-normalized HKS (hks.py), h(x') interpolated
+barycentrically, σ the median of ‖h(x) − h(x')‖ over the pairs of that direction. Optional
+rejection: distance > ``reject_distance`` × median distance, or angle between the normals
+> ``max_angle`` degrees. ``normalize`` divides each direction's weights by its pair count
+(so f_fit² is a mean, independent of the vertex counts); eq. 16 itself is the plain sum.
+
+The quadratic over x = U.ravel() (row-major U (n_cage, 3)) is Quadratic.least_squares(M ⊗ I₃, r, w)
+with the rows of M: W[i] (forward), Σ_k β_k W[f_k] (backward), W[s_l] (landmarks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ConfigError, InputError
+from ..mesh.closest import SurfaceIndex, face_normals, vertex_normals
+from ..sv.step import Quadratic
+
+
+# ------------------------------------------------------------------------------ landmarks
+@dataclass
+class Landmarks:
+    """``source (L,)`` source vertex ids, ``target (L, 3)`` target points, ``target_vertex (L,)``
+    (−1 where the file gave coordinates)."""
+
+    source: np.ndarray
+    target: np.ndarray
+    target_vertex: np.ndarray
+
+    def __len__(self):
+        return len(self.source)
+
+
+def load_landmarks(path, n_source: int, T_V: np.ndarray) -> Landmarks:
+    """Read ``source_vertex target_vertex`` or ``source_vertex x y z`` per line (0-based,
+    '#' comments and blank lines skipped). Bad lines raise InputError naming file:line."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: landmark file not found")
+    src, tv, pts = [], [], []
+    for no, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        tok = text.replace(",", " ").split()
+        where = f"{path}:{no}"
+        if len(tok) not in (2, 4):
+            raise InputError(f"{where}: expected 'source_vertex target_vertex' or "
+                             f"'source_vertex x y z', got {len(tok)} fields")
+        try:
+            s = int(tok[0])
+        except ValueError:
+            raise InputError(f"{where}: source vertex '{tok[0]}' is not an integer") from None
+        if not 0 <= s < n_source:
+            raise InputError(f"{where}: source vertex {s} is outside 0..{n_source - 1}")
+        if len(tok) == 2:
+            try:
+                t = int(tok[1])
+            except ValueError:
+                raise InputError(f"{where}: target vertex '{tok[1]}' is not an integer") from None
+            if not 0 <= t < len(T_V):
+                raise InputError(f"{where}: target vertex {t} is outside 0..{len(T_V) - 1}")
+            src.append(s), tv.append(t), pts.append(T_V[t])
+        else:
+            try:
+                xyz = [float(v) for v in tok[1:]]
+            except ValueError:
+                raise InputError(f"{where}: target point '{' '.join(tok[1:])}' is not 3 numbers") from None
+            if not np.all(np.isfinite(xyz)):
+                raise InputError(f"{where}: target point has NaN or infinite coordinates")
+            src.append(s), tv.append(-1), pts.append(xyz)
+    if not src:
+        raise InputError(f"{path}: no landmarks in the file")
+    return Landmarks(np.array(src, np.int64), np.array(pts, float).reshape(-1, 3), np.array(tv, np.int64))
+
+
+# -------------------------------------------------------------------------------- options
+@dataclass
+class CorrespondenceOptions:
+    """Knobs of one matching step (see the module docstring)."""
+
+    forward: bool = True             # p ∈ Φ(S) -> T
+    backward: bool = True            # q ∈ T -> Φ(S)
+    hks_weights: bool = True
+    reject_distance: float | None = 3.0   # × median distance; None: keep all
+    max_angle: float | None = 90.0   # degrees between normals; None: no test
+    normalize: bool = False          # divide weights by the pair count of each direction
+    landmarks: Landmarks | None = None
+    landmark_weight: float = 1.0     # weight of each landmark pair at iteration 0
+    landmark_decay: float = 1.0      # weight at iteration n: landmark_weight · decay^n
+
+    def __post_init__(self):
+        if not (self.forward or self.backward):
+            raise ConfigError("correspondences: forward and backward cannot both be off")
+        if self.reject_distance is not None and not self.reject_distance > 0:
+            raise ConfigError(f"correspondences.reject_distance must be > 0, got {self.reject_distance}")
+        if self.max_angle is not None and not 0 < self.max_angle <= 180:
+            raise ConfigError(f"correspondences.max_angle must be in (0, 180], got {self.max_angle}")
+        if self.landmark_weight < 0 or not 0 < self.landmark_decay <= 1:
+            raise ConfigError("correspondences: landmark_weight must be >= 0 and landmark_decay in (0, 1]")
+
+
+# -------------------------------------------------------------------------------- result
+@dataclass
+class Correspondences:
+    """One iteration's pairs. Forward: source vertex ``fwd_src (a,)`` -> target point
+    ``fwd_pts (a, 3)``; backward: target point ``bwd_pts (b, 3)`` (vertices ``bwd_tgt``) ->
+    ``Σ_k bwd_bary[:, k] Φ(S)[bwd_corners[:, k]]``; landmarks ``lm_src`` -> ``lm_pts``.
+    Weights ``*_w``; ``stats`` for the history."""
+
+    fwd_src: np.ndarray
+    fwd_pts: np.ndarray
+    fwd_w: np.ndarray
+    bwd_tgt: np.ndarray
+    bwd_pts: np.ndarray
+    bwd_corners: np.ndarray
+    bwd_bary: np.ndarray
+    bwd_w: np.ndarray
+    lm_src: np.ndarray
+    lm_pts: np.ndarray
+    lm_w: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    def rows(self, W: sp.spmatrix) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+        """``M (r, n_cage)``, targets ``(r, 3)``, weights ``(r,)`` with residuals M U − targets."""
+        W = sp.csr_matrix(W)
+        blocks = [W[self.fwd_src]]
+        if len(self.bwd_tgt):
+            B = sum(sp.diags(self.bwd_bary[:, k]) @ W[self.bwd_corners[:, k]] for k in range(3))
+        else:
+            B = sp.csr_matrix((0, W.shape[1]))
+        blocks += [B, W[self.lm_src]]
+        M = sp.vstack(blocks).tocsr()
+        R = np.concatenate([self.fwd_pts, self.bwd_pts, self.lm_pts]).reshape(-1, 3)
+        w = np.concatenate([self.fwd_w, self.bwd_w, self.lm_w])
+        return M, R, w
+
+    def quadratic(self, W: sp.spmatrix) -> Quadratic:
+        """f_fit² as a Quadratic over U.ravel() (3 n_cage unknowns, row-major U)."""
+        M, R, w = self.rows(W)
+        return Quadratic.least_squares(sp.kron(M, sp.identity(3), format="csr"), R.ravel(), np.repeat(w, 3))
+
+    def energy(self, deformed_V: np.ndarray) -> float:
+        """f_fit² at deformed source vertices ``(n_S, 3)`` (the pairs held fixed)."""
+        P = np.asarray(deformed_V, float)
+        e = np.sum(self.fwd_w * np.sum((P[self.fwd_src] - self.fwd_pts) ** 2, axis=1))
+        if len(self.bwd_tgt):
+            Q = np.einsum("bk,bkd->bd", self.bwd_bary, P[self.bwd_corners])
+            e += np.sum(self.bwd_w * np.sum((Q - self.bwd_pts) ** 2, axis=1))
+        e += np.sum(self.lm_w * np.sum((P[self.lm_src] - self.lm_pts) ** 2, axis=1))
+        return float(e)
+
+
+def target_index(T_V: np.ndarray, T_F: np.ndarray | None) -> SurfaceIndex:
+    """The target's closest-point structure; build it once per registration."""
+    return SurfaceIndex(T_V, T_F)
+
+
+def hks_weights(h: np.ndarray, h_match: np.ndarray) -> np.ndarray:
+    """w = exp(−‖h − h'‖² / σ²), σ = median ‖h − h'‖ (all ones when every pair matches)."""
+    d = np.linalg.norm(h - h_match, axis=1)
+    sigma = np.median(d) if len(d) else 0.0
+    if not sigma > 0:
+        return np.ones(len(d))
+    return np.exp(-(d / sigma) ** 2)
+
+
+def _keep(dist, cosang, opts):
+    keep = np.ones(len(dist), bool)
+    rej_d = rej_a = 0
+    if opts.reject_distance is not None and len(dist):
+        far = dist > opts.reject_distance * np.median(dist)
+        rej_d = int(far.sum())
+        keep &= ~far
+    if opts.max_angle is not None and cosang is not None:
+        bad = cosang < np.cos(np.radians(opts.max_angle)) - 1e-12
+        rej_a = int((bad & keep).sum())
+        keep &= ~bad
+    return keep, rej_d, rej_a
+
+
+def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_F: np.ndarray | None,
+                    T_scene: SurfaceIndex | None = None, hks_S: np.ndarray | None = None,
+                    hks_T: np.ndarray | None = None, options: CorrespondenceOptions | None = None,
+                    iteration: int = 0) -> Correspondences:
+    """Match the deformed source ``deformed_V (n_S, 3)`` (faces ``S_F``) and the target
+    (``T_V``, ``T_F``, its ``T_scene`` from ``target_index``) both ways; see the module doc."""
+    opts = options or CorrespondenceOptions()
+    P = np.asarray(deformed_V, float)
+    T_V = np.asarray(T_V, float)
+    T_scene = T_scene or target_index(T_V, T_F)
+    use_hks = opts.hks_weights and hks_S is not None and hks_T is not None
+    nS = vertex_normals(P, S_F)
+    st = {}
+    empty3 = np.zeros((0, 3))
+    ei = np.zeros(0, np.int64)
+
+    fwd = (ei, empty3, np.zeros(0))
+    dists = []
+    if opts.forward:
+        c = T_scene.query(P)
+        if T_scene.is_point_cloud:
+            nT = vertex_normals(T_V, None)[c.corners[:, 0]]
+            cos = np.abs(np.einsum("ij,ij->i", nS, nT))  # point-cloud normals are unoriented
+        else:
+            cos = np.einsum("ij,ij->i", nS, face_normals(T_V, T_scene.F)[c.face])
+        keep, rd, ra = _keep(c.dist, cos, opts)
+        w = hks_weights(hks_S, c.interpolate(hks_T)) if use_hks else np.ones(len(P))
+        idx = np.flatnonzero(keep)
+        w = w[keep] / (len(idx) if opts.normalize and len(idx) else 1.0)
+        fwd = (idx, c.points[keep], w)
+        dists.append(c.dist[keep])
+        st.update(forward_pairs=int(len(idx)), forward_rejected_distance=rd, forward_rejected_angle=ra)
+
+    bwd = (ei, empty3, np.zeros((0, 3), np.int64), empty3, np.zeros(0))
+    if opts.backward:
+        c = SurfaceIndex(P, S_F).query(T_V)
+        nT = vertex_normals(T_V, T_F)
+        if T_F is None or len(T_F) == 0:
+            cos = np.abs(np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face]))
+        else:
+            cos = np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face])
+        keep, rd, ra = _keep(c.dist, cos, opts)
+        w = hks_weights(hks_T, c.interpolate(hks_S)) if use_hks else np.ones(len(T_V))
+        idx = np.flatnonzero(keep)
+        w = w[keep] / (len(idx) if opts.normalize and len(idx) else 1.0)
+        bwd = (idx, T_V[keep], c.corners[keep], c.bary[keep], w)
+        dists.append(c.dist[keep])
+        st.update(backward_pairs=int(len(idx)), backward_rejected_distance=rd, backward_rejected_angle=ra)
+
+    lm = opts.landmarks
+    if lm is not None and len(lm) and opts.landmark_weight > 0:
+        lw = opts.landmark_weight * opts.landmark_decay ** iteration
+        lm_t = (lm.source, lm.target, np.full(len(lm), lw))
+    else:
+        lm_t = (ei, empty3, np.zeros(0))
+    d = np.concatenate(dists) if dists else np.zeros(0)
+    st.update(pairs=int(len(d)), landmarks=int(len(lm_t[0])), landmark_weight=float(lm_t[2][0]) if len(lm_t[0]) else 0.0,
+              mean_distance=float(d.mean()) if len(d) else 0.0,
+              rms_distance=float(np.sqrt(np.mean(d ** 2))) if len(d) else 0.0)
+    return Correspondences(*fwd, *bwd, *lm_t, stats=st)

@@ -1,0 +1,117 @@
+"""registration.correspondences: pairs, HKS weights, rejection, landmarks, the quadratic in U."""
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from bsi_icp.errors import ConfigError, InputError
+from bsi_icp.mesh.cage import enclosing_cage
+from bsi_icp.mesh.embedding import barycentric_embedding
+from bsi_icp.mesh.hks import hks_pair
+from bsi_icp.registration.correspondences import (CorrespondenceOptions, correspondences, hks_weights,
+                                                  load_landmarks, target_index)
+
+
+def sphere(res=10, scale=(1.5, 1.0, 0.7)):
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=res)
+    return np.asarray(m.vertices) * scale, np.asarray(m.triangles).astype(np.int64)
+
+
+def test_identical_surfaces_give_zero_distance():
+    V, F = sphere()
+    c = correspondences(V, F, V, F, target_index(V, F))
+    assert c.stats["forward_pairs"] == len(V) and c.stats["backward_pairs"] == len(V)
+    assert c.stats["rms_distance"] < 1e-9 and c.energy(V) < 1e-15
+
+
+def test_quadratic_equals_energy_and_is_linear_in_cage():
+    SV, SF = sphere(10)
+    TV, TF = sphere(14, scale=(1.6, 0.9, 0.8))
+    CV, CT = enclosing_cage(SV, SF, 600)
+    W = barycentric_embedding(CV, CT, SV)
+    rng = np.random.default_rng(0)
+    U = CV + 0.02 * rng.normal(size=CV.shape)
+    P = W @ U
+    HS, HT = hks_pair(SV, SF, TV, TF, n_times=6, k=30)
+    opts = CorrespondenceOptions(reject_distance=None, max_angle=None)
+    c = correspondences(P, SF, TV, TF, target_index(TV, TF), HS, HT, opts)
+    q = c.quadratic(W)
+    assert q.P.shape == (3 * len(CV), 3 * len(CV))
+    for U2 in (U, CV + 0.05 * rng.normal(size=CV.shape)):
+        assert q.value(U2.ravel()) == pytest.approx(c.energy(W @ U2), rel=1e-9, abs=1e-12)
+    # independent evaluation of the backward residual: q' recomputed from scratch
+    closest = o3d.t.geometry.RaycastingScene()
+    closest.add_triangles(o3d.core.Tensor(P.astype(np.float32)), o3d.core.Tensor(SF.astype(np.uint32)))
+    d = closest.compute_distance(o3d.core.Tensor(TV.astype(np.float32))).numpy()
+    e_bwd = np.sum(c.bwd_w * d ** 2)
+    e_fwd = np.sum(c.fwd_w * np.linalg.norm(P - c.fwd_pts, axis=1) ** 2)
+    assert c.energy(P) == pytest.approx(e_bwd + e_fwd, rel=1e-4)
+    assert np.all((c.fwd_w > 0) & (c.fwd_w <= 1))
+
+
+def test_rejection_by_distance_and_angle():
+    SV, SF = sphere(10)
+    TV, TF = sphere(10)
+    TV = TV.copy()
+    TV[:5] *= 3.0  # a few far outliers on T
+    c = correspondences(SV, SF, TV, TF, target_index(TV, TF),
+                        options=CorrespondenceOptions(reject_distance=3.0, max_angle=None))
+    assert c.stats["backward_rejected_distance"] >= 5
+    assert not np.isin(np.arange(5), c.bwd_tgt).any()
+    flipped = correspondences(SV, SF, TV, TF[:, ::-1], target_index(TV, TF[:, ::-1]),
+                              options=CorrespondenceOptions(reject_distance=None, max_angle=60))
+    assert flipped.stats["forward_pairs"] == 0  # every normal points the other way
+
+
+def test_hks_weights_formula():
+    h = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 4.0]])
+    w = hks_weights(h, np.zeros_like(h))
+    np.testing.assert_allclose(w, np.exp(-np.array([0.0, 1.0, 25.0]) / 1.0))
+
+
+def test_landmarks_file_and_decay(tmp_path):
+    SV, SF = sphere(8)
+    p = tmp_path / "lm.txt"
+    p.write_text("# source target\n0 3\n\n5 0.1 0.2 0.3\n")
+    lm = load_landmarks(p, len(SV), SV)
+    np.testing.assert_array_equal(lm.source, [0, 5])
+    np.testing.assert_allclose(lm.target, [SV[3], [0.1, 0.2, 0.3]])
+    np.testing.assert_array_equal(lm.target_vertex, [3, -1])
+    opts = CorrespondenceOptions(landmarks=lm, landmark_weight=10.0, landmark_decay=0.5)
+    c = correspondences(SV, SF, SV, SF, target_index(SV, SF), options=opts, iteration=2)
+    np.testing.assert_allclose(c.lm_w, 2.5)
+    assert c.energy(SV) == pytest.approx(2.5 * (np.sum((SV[0] - SV[3]) ** 2) + np.sum((SV[5] - [0.1, 0.2, 0.3]) ** 2)))
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("0 1\n1\n", "lm.txt:2: expected"),
+    ("x 1\n", "lm.txt:1: source vertex 'x'"),
+    ("0 1\n999 1\n", "lm.txt:2: source vertex 999 is outside"),
+    ("0 999\n", "lm.txt:1: target vertex 999 is outside"),
+    ("0 1 2 z\n", "lm.txt:1: target point"),
+    ("0 1 nan 2\n", "lm.txt:1: target point has NaN"),
+    ("# empty\n", "no landmarks"),
+])
+def test_bad_landmark_lines(tmp_path, text, msg):
+    SV, _ = sphere(8)
+    p = tmp_path / "lm.txt"
+    p.write_text(text)
+    with pytest.raises(InputError, match=msg):
+        load_landmarks(p, len(SV), SV)
+    with pytest.raises(InputError, match="not found"):
+        load_landmarks(tmp_path / "none.txt", len(SV), SV)
+
+
+def test_options_validated():
+    with pytest.raises(ConfigError):
+        CorrespondenceOptions(forward=False, backward=False)
+    with pytest.raises(ConfigError):
+        CorrespondenceOptions(max_angle=0)
+
+
+def test_point_cloud_target():
+    SV, SF = sphere(10)
+    TV, _ = sphere(16)
+    c = correspondences(SV, SF, TV, None, target_index(TV, None))
+    assert c.stats["forward_pairs"] > 0.9 * len(SV)
+    np.testing.assert_array_equal(c.bwd_bary.shape, (c.stats["backward_pairs"], 3))

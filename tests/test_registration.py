@@ -1,0 +1,71 @@
+"""End to end on a small generated pair: guarantees recomputed from the written files."""
+
+import json
+
+import meshio
+import numpy as np
+import pytest
+
+from bsi_icp import metrics
+from bsi_icp.mesh.io import save_surface
+from bsi_icp.mesh.shapes import demo_pair
+from bsi_icp.registration.api import register
+
+FAST = {"align": "none", "cage_tets": 400, "iterations": 8, "rounds": 2, "k_max": 1.3, "delta": 0.1,
+        "hks_eigenpairs": 20, "hks_times": 8, "solver": "clarabel"}
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pair")
+    SV, SF, TV, TF = demo_pair(seed=1, subdivisions=3)
+    save_surface(d / "s.ply", SV, SF)
+    save_surface(d / "t.ply", TV, TF)
+    return d / "s.ply", d / "t.ply"
+
+
+@pytest.fixture(scope="module")
+def bsi_run(pair, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bsi")
+    res = register(*pair, dict(FAST, method="bsi"), ground_truth="same-connectivity")
+    res.save(out)
+    return res, out
+
+
+def test_bsi_guarantees_hold_on_written_cage(bsi_run):
+    res, out = bsi_run
+    rest = meshio.read(out / "cage_rest.vtu")
+    dfm = meshio.read(out / "cage_deformed.vtu")
+    T = rest.cells_dict["tetra"]
+    np.testing.assert_array_equal(T, dfm.cells_dict["tetra"])
+    from bsi_icp.sv.tetmesh import TetMesh
+
+    mesh = TetMesh(rest.points, T)
+    A = mesh.jacobians(dfm.points)
+    m = json.loads((out / "metrics.json").read_text())
+    per = metrics.tet_distortion(A, m["scale"])
+    assert per["flipped"].sum() == 0
+    assert per["scaled_isometric"].max() <= FAST["k_max"] * (1 + 1e-6)
+    assert m["flipped"] == 0
+
+
+def test_bsi_improves_ground_truth_error(bsi_run):
+    res, _ = bsi_run
+    assert res.metrics["gt_mean"] < 0.6 * res.metrics["gt_initial_mean"]
+    assert len(res.history) >= 2
+    ks = [h["k"] for h in res.history]
+    assert ks[0] == 1.0 and all(b >= a for a, b in zip(ks, ks[1:]))
+
+
+def test_same_seed_same_output(pair, bsi_run, tmp_path):
+    res, out = bsi_run
+    res2 = register(*pair, dict(FAST, method="bsi"), ground_truth="same-connectivity")
+    np.testing.assert_array_equal(res.deformed_V, res2.deformed_V)
+    np.testing.assert_array_equal(res.cage_U, res2.cage_U)
+
+
+def test_baseline_runs_and_reports_same_metrics(pair):
+    res = register(*pair, dict(FAST, method="baseline"), ground_truth="same-connectivity")
+    for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "flipped", "surface_flipped"):
+        assert key in res.metrics
+    assert res.metrics["gt_mean"] < res.metrics["gt_initial_mean"]
