@@ -54,7 +54,8 @@ def test_bsi_improves_ground_truth_error(bsi_run):
     assert res.metrics["gt_mean"] < 0.6 * res.metrics["gt_initial_mean"]
     assert len(res.history) >= 2
     ks = [h["k"] for h in res.history]
-    assert ks[0] == 1.0 and all(b >= a for a, b in zip(ks, ks[1:]))
+    assert ks[0] == pytest.approx(1.0 + FAST["delta"]) and all(b >= a for a, b in zip(ks, ks[1:]))
+    assert ks[-1] <= FAST["k_max"]
 
 
 def test_same_seed_same_output(pair, bsi_run, tmp_path):

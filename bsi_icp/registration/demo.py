@@ -7,7 +7,7 @@ from pathlib import Path
 from ..atomic import write_json
 from ..mesh.shapes import demo_pair
 
-DEMO_CONFIG = {"align": "none", "cage": "enclosing", "cage_tets": 1500, "iterations": 25, "rounds": 2,
+DEMO_CONFIG = {"align": "similarity", "cage": "enclosing", "cage_tets": 1500, "iterations": 25, "rounds": 2,
                "k_max": 1.6, "delta": 0.05, "lambda_smooth": 0.01}
 
 

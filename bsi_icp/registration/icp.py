@@ -46,9 +46,11 @@ class ICPState:
 
 
 def schedule(cfg: RegistrationConfig, n: int) -> float:
-    """k⁽ⁿ⁾ for bsi-ICP, λ_r⁽ⁿ⁾ for the baseline."""
+    """k⁽ⁿ⁾ = 1 + nΔ for bsi-ICP at ICP iteration n = 1, 2, … (the k = 1 stage, a similarity
+    transform, is the similarity alignment that precedes the loop), λ_r⁽ⁿ⁾ for the baseline
+    at n = 0, 1, …"""
     if cfg.method == "bsi":
-        return float(min(1.0 + n * cfg.delta, cfg.k_max))
+        return float(min(1.0 + (n + 1) * cfg.delta, cfg.k_max))
     return float(max(cfg.lambda_r_max / cfg.delta_r ** n, cfg.lambda_r_min))
 
 

@@ -1,5 +1,6 @@
 """Backends for :class:`~bsi_icp.sv.step.StepProblem`: each has ``solve(problem, warm=None)``.
 
+``active``    exact: clarabel on a working set of blocks, grown until every block holds
 ``clarabel``  exact interior point, assembled directly (default exact backend)
 ``cvxpy``     exact, through cvxpy with any installed conic solver (``cvxpy:SCS``, ``cvxpy:MOSEK``)
 ``admm``      structured first-order solver with certified output (fast default)
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 from ...errors import ConfigError
 
-BACKENDS = ("admm", "clarabel", "cvxpy", "direct")
+BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct")
 
 
 def get_solver(name: str = "clarabel", **options):
@@ -28,6 +29,10 @@ def get_solver(name: str = "clarabel", **options):
         from .admm import AdmmSolver
 
         return AdmmSolver(**options)
+    if base == "active":
+        from .active import ActiveSetSolver
+
+        return ActiveSetSolver(inner=sub or "clarabel", **options)
     if base == "direct":
         from .direct import DirectSolver
 

@@ -82,6 +82,16 @@ def lmi_rows(problem: StepProblem) -> tuple[list, list, list]:
     return A_blocks, b_blocks, cones
 
 
+def reference_point(problem: StepProblem, warm=None) -> np.ndarray:
+    """A point near the solution to shift the problem to: the warm iterate when one is given,
+    else the minimizer of the objective under the equalities alone (cones dropped)."""
+    if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
+        return np.asarray(warm["x"], dtype=float)
+    from .direct import qp_minimizer
+
+    return qp_minimizer(problem)
+
+
 class ClarabelSolver:
     """``solve(problem) -> StepResult`` with Clarabel's interior point method.
 
@@ -101,8 +111,8 @@ class ClarabelSolver:
         self.verbose, self.tol, self.max_iter, self.settings = verbose, tol, max_iter, settings
         self.almost_tol = almost_tol
 
-    def assemble(self, problem: StepProblem):
-        """(P_upper, q, A, b, cone list) in Clarabel's form."""
+    def assemble(self, problem: StepProblem, x_ref: np.ndarray | None = None):
+        """(P_upper, q, A, b, cone list) in Clarabel's form, in the shifted unknown d = x − x_ref."""
         import clarabel
 
         A_blocks, b_blocks, cones = [], [], []
@@ -121,14 +131,27 @@ class ClarabelSolver:
             cones += [clarabel.PSDTriangleConeT(size)] * count
         A = sp.vstack(A_blocks).tocsc() if A_blocks else sp.csc_matrix((0, problem.N))
         b = np.concatenate(b_blocks) if b_blocks else np.zeros(0)
+        # Clarabel's gap tolerances are partly absolute: scale the objective to order one so
+        # that a tiny objective (a normalized fitting energy of 1e-6, say) is still solved to
+        # full relative accuracy. The minimizer does not change; objectives are recomputed.
         P = sp.triu(problem.P).tocsc()
-        return P, np.asarray(problem.q, dtype=float), A, b, cones
+        q = np.asarray(problem.q, dtype=float)
+        if x_ref is not None:
+            # the objective ½xᵀPx + qᵀx + c is often a small difference of large terms (a fit
+            # near its minimum); relative to a point near the solution it is not
+            q = q + problem.P @ x_ref
+            b = b - A @ x_ref
+        mag = max(np.abs(P.data).max() if P.nnz else 0.0, np.abs(q).max() if len(q) else 0.0)
+        if mag > 0:
+            P, q = P / mag, q / mag
+        return P, q, A, b, cones
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         import clarabel
 
         t0 = time.perf_counter()
-        P, q, A, b, cones = self.assemble(problem)
+        x_ref = reference_point(problem, warm)
+        P, q, A, b, cones = self.assemble(problem, x_ref)
         st = clarabel.DefaultSettings()
         st.verbose = self.verbose
         st.max_iter = self.max_iter
@@ -144,7 +167,7 @@ class ClarabelSolver:
         status = str(sol.status)
         if "PrimalInfeasible" in status:  # DualInfeasible means unbounded: a SolverError below
             raise InfeasibleError(f"clarabel: the step problem is infeasible (status {status})")
-        x = np.asarray(sol.x)
+        x = np.asarray(sol.x) + x_ref
         gap = abs(sol.obj_val - sol.obj_val_dual) / max(1.0, abs(sol.obj_val))
         worst = problem.worst_violation(x) if status in ("Solved", "AlmostSolved") else np.inf
         out_status = "solved"
@@ -159,4 +182,5 @@ class ClarabelSolver:
                               f"{problem.N} unknowns); try ClarabelSolver(tol=1e-7) or another backend")
         return StepResult(x=x, objective=problem.objective(x), status=out_status, backend=self.name,
                           build_s=t1 - t0, solve_s=t2 - t1, iterations=int(sol.iterations),
-                          info={"worst_violation": worst, "gap": gap, "clarabel_status": status})
+                          info={"worst_violation": worst, "gap": gap, "clarabel_status": status,
+                                "warm": {"x": x.copy()}})

@@ -76,15 +76,18 @@ class CvxpySolver:
         self.solver, self.verbose, self.opts = solver, verbose, opts
         self.name = "cvxpy" if solver == "CLARABEL" else f"cvxpy:{solver}"
 
-    def model(self, problem: StepProblem):
-        """(cvxpy.Problem, x variable) for ``problem``."""
+    def model(self, problem: StepProblem, x_ref: np.ndarray | None = None):
+        """(cvxpy.Problem, d variable) for ``problem`` in d = x − x_ref (as the clarabel
+        backend: the objective relative to a point near the solution is well scaled)."""
         import cvxpy as cp
 
-        x = cp.Variable(problem.N, name="x")
+        x_ref = np.zeros(problem.N) if x_ref is None else x_ref
+        d = cp.Variable(problem.N, name="d")
+        x = d + x_ref
         P = sp.csc_matrix(problem.P)
-        obj = problem.q @ x + problem.c
+        obj = (problem.q + P @ x_ref) @ d
         if P.nnz:
-            obj = obj + 0.5 * cp.quad_form(x, P, assume_PSD=True)
+            obj = obj + 0.5 * cp.quad_form(d, P, assume_PSD=True)
         cons = []
         if problem.Aeq is not None and problem.Aeq.shape[0]:
             cons.append(sp.csr_matrix(problem.Aeq) @ x == problem.beq)
@@ -97,24 +100,33 @@ class CvxpySolver:
             K, k0, s = lmi_affine(problem, bound, which)
             M = cp.reshape(K @ x + k0, (len(bound.idx), s, s), order="C")
             cons.append(M >> 0)
-        return cp.Problem(cp.Minimize(obj), cons), x
+        return cp.Problem(cp.Minimize(obj), cons), d
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         import cvxpy as cp
 
+        from .clarabel import reference_point
+
         t0 = time.perf_counter()
-        prob, x = self.model(problem)
+        x_ref = reference_point(problem, warm)
+        prob, x = self.model(problem, x_ref)
         t1 = time.perf_counter()
         try:
             prob.solve(solver=self.solver, verbose=self.verbose, **self.opts)
-        except cp.error.SolverError as exc:
-            raise SolverError(f"{self.name}: the conic solver failed on the step problem ({exc}); "
-                              "try another backend") from exc
+        except cp.error.SolverError:
+            # the shifted model can stall where the plain one does not (degenerate optima)
+            x_ref = np.zeros(problem.N)
+            prob, x = self.model(problem, x_ref)
+            try:
+                prob.solve(solver=self.solver, verbose=self.verbose, **self.opts)
+            except cp.error.SolverError as exc:
+                raise SolverError(f"{self.name}: the conic solver failed on the step problem ({exc}); "
+                                  "try another backend") from exc
         t2 = time.perf_counter()
         status = prob.status
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise InfeasibleError(f"{self.name}: the step problem is infeasible (status {status})")
-        xv = None if x.value is None else np.asarray(x.value, dtype=float)
+        xv = None if x.value is None else np.asarray(x.value, dtype=float) + x_ref
         out_status = "solved"
         if status == cp.OPTIMAL_INACCURATE and self.almost_tol > 0 and xv is not None \
                 and problem.worst_violation(xv) <= self.almost_tol:
@@ -130,4 +142,4 @@ class CvxpySolver:
                           build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
                           iterations=int(stats.num_iters or 0) if stats is not None else 0,
                           info={"worst_violation": problem.worst_violation(xv),
-                                "solver_status": status, "cvxpy_objective": float(prob.value)})
+                                "solver_status": status, "cvxpy_objective_shifted": float(prob.value)})

@@ -66,3 +66,27 @@ class DirectSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=t1 - t0, solve_s=time.perf_counter() - t1, iterations=1,
                           info={"worst_violation": problem.worst_violation(x)})
+
+
+def qp_minimizer(problem: StepProblem, reg: float = 1e-13) -> np.ndarray:
+    """argmin ½xᵀPx + qᵀx subject to Aeq x = beq only (bounds and inequalities dropped).
+
+    A ridge of ``reg`` (relative) keeps the KKT matrix regular; unknowns the objective ignores
+    entirely (the bsi scale s) get a unit ridge, which puts them at 0 without moving the rest.
+    """
+    P = sp.csc_matrix(problem.P)
+    N = problem.N
+    d = np.abs(P.diagonal())
+    scale = max(1.0, d.max() if len(d) else 1.0)
+    ridge = reg * scale
+    K = P + sp.diags(np.where(d == 0, scale, ridge))
+    rhs = -np.asarray(problem.q, dtype=float)
+    if problem.Aeq is not None and problem.Aeq.shape[0]:
+        E = sp.csc_matrix(problem.Aeq)
+        K = sp.bmat([[K, E.T], [E, -ridge * sp.eye(E.shape[0])]], format="csc")
+        rhs = np.r_[rhs, problem.beq]
+    try:
+        x = spla.splu(sp.csc_matrix(K)).solve(rhs)[:N]
+    except RuntimeError:
+        return np.zeros(N)
+    return x if np.all(np.isfinite(x)) else np.zeros(N)

@@ -1,0 +1,222 @@
+"""Exact active-set backend: solve the StepProblem with the LMIs of the blocks that matter only.
+
+In a bsi-ICP round most tets are strictly inside their bounds: dropping their LMIs does not
+change the minimizer. The solver therefore
+
+1. solves the relaxation that keeps the LMIs of a working set S of blocks (an exact conic solve,
+   clarabel, on |S| blocks instead of m; with S empty an equality-constrained QP);
+2. re-fits the extra unknowns e (the bsi scale s, per-tet γ_j) with the map U fixed: for fixed
+   A_j the bounds σmax(A_j) ≤ Γ_j(x) and λmin(sym R_jᵀA_j) ≥ γ_j(x) are *linear* in e, so this
+   is a small LP/QP over all m blocks;
+3. measures every block at the result; the blocks that violate their bound (beyond
+   ``cert_tol``, relative) or come within ``near`` of it join S, and the loop repeats.
+
+When step 3 finds no violator the point is feasible for the full problem. It is also optimal:
+when the objective does not involve the re-fitted extras (bsi, bcd), its value equals that of
+the relaxation, which is a lower bound of the full problem. When it does (lscm's Γ_j, γ_j,
+eqc's τ), the loop keeps adding blocks until the relaxation itself is feasible, which again
+makes it optimal. The working set is returned in ``info['warm']`` and seeds the next round.
+
+The returned point is certified from x (``problem.residuals``); bounds are tightened by a
+relative ``margin`` in the sub-solves so that the inner solver's tolerance cannot leave a
+block outside its bound.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ...errors import InfeasibleError, SolverError
+from ..step import Bound, StepProblem, StepResult, pad_columns
+
+
+def block_slack(problem: StepProblem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Relative slack of every block's upper and lower bound at x, ``(m,)`` each (+inf where a
+    block has no such bound; negative = violated). Upper: (Γ − σmax)/max(|Γ|,1); lower:
+    (λmin(sym RᵀA) − γ)/max(|γ|,1), and −inf where det A ≤ 0."""
+    m = problem.m
+    A = problem.blocks(x)
+    up = np.full(m, np.inf)
+    lo = np.full(m, np.inf)
+    if problem.upper is not None and len(problem.upper.idx):
+        G = problem.upper.values(x)
+        smax = np.linalg.norm(A[problem.upper.idx], ord=2, axis=(1, 2))
+        up[problem.upper.idx] = (G - smax) / np.maximum(np.abs(G), 1.0)
+    if problem.lower is not None and len(problem.lower.idx):
+        idx = problem.lower.idx
+        g = problem.lower.values(x)
+        M = np.einsum("jca,jcb->jab", problem.rotations()[idx], A[idx])
+        lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
+        s = (lmin - g) / np.maximum(np.abs(g), 1.0)
+        s[np.linalg.det(A[idx]) <= 0] = -np.inf
+        lo[idx] = s
+    return up, lo
+
+
+def _restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
+    """The bound on the blocks of ``keep`` (bool over all blocks), scaled by ``factor``."""
+    if b is None:
+        return None
+    sel = keep[b.idx]
+    return Bound(b.idx[sel], sp.csr_matrix(b.G[sel] * factor), b.g0[sel] * factor)
+
+
+class ActiveSetSolver:
+    """``solve(problem, warm=None) -> StepResult``, exact, through a working set of blocks."""
+
+    name = "active"
+
+    def __init__(self, inner: str = "clarabel", margin: float = 1e-7, near: float = 1e-3,
+                 cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, **inner_options):
+        from . import get_solver
+
+        self.inner = get_solver(inner, **inner_options)
+        self.margin, self.near, self.cert_tol = margin, near, cert_tol
+        self.max_outer, self.grow = max_outer, grow
+
+    # ------------------------------------------------------------------ pieces
+    def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
+        import dataclasses
+
+        return dataclasses.replace(p, upper=_restrict(p.upper, keep, 1.0 - self.margin),
+                                   lower=_restrict(p.lower, keep, 1.0 + self.margin))
+
+    def _extras(self, p: StepProblem) -> np.ndarray:
+        """Columns of x outside U that some bound depends on."""
+        U = p.names.get("U", slice(0, 0))
+        cols = set()
+        for b in (p.upper, p.lower):
+            if b is not None:
+                cols.update(np.unique(sp.csr_matrix(b.G).indices).tolist())
+        return np.array(sorted(c for c in cols if not (U.start <= c < U.stop)), dtype=np.int64)
+
+    def _refit(self, p: StepProblem, x: np.ndarray, ecols: np.ndarray) -> np.ndarray | None:
+        """Best extras for the map of x: the bounds are linear in them once A is fixed.
+        Returns the new x, or None when no choice of the extras satisfies every block."""
+        if len(ecols) == 0:
+            return x
+        import clarabel
+
+        A = p.blocks(x)
+        fixed = x.copy()
+        fixed[ecols] = 0.0
+        rows, rhs = [], []
+        shrink_up, grow_lo = 1.0 - self.margin, 1.0 + self.margin
+        if p.upper is not None and len(p.upper.idx):
+            smax = np.linalg.norm(A[p.upper.idx], ord=2, axis=(1, 2))
+            Ge = sp.csr_matrix(p.upper.G)[:, ecols] * shrink_up
+            base = (p.upper.G @ fixed + p.upper.g0) * shrink_up
+            rows.append(-Ge)                     # Γ(e) ≥ σmax  ⇔  −Ge e ≤ base − σmax
+            rhs.append(base - smax)
+        if p.lower is not None and len(p.lower.idx):
+            idx = p.lower.idx
+            M = np.einsum("jca,jcb->jab", p.rotations()[idx], A[idx])
+            lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
+            Ge = sp.csr_matrix(p.lower.G)[:, ecols] * grow_lo
+            base = (p.lower.G @ fixed + p.lower.g0) * grow_lo
+            rows.append(Ge)                      # γ(e) ≤ λmin  ⇔  Ge e ≤ λmin − base
+            rhs.append(lmin - base)
+        if p.Ain is not None and p.Ain.shape[0]:
+            Ae = sp.csr_matrix(p.Ain)[:, ecols]
+            used = np.diff(Ae.indptr) > 0
+            rows.append(Ae[used])
+            rhs.append((p.bin - p.Ain @ fixed)[used])
+        G = sp.vstack(rows).tocsc()
+        h = np.concatenate(rhs)
+        P = sp.csr_matrix(p.P)
+        Pee = sp.triu(P[ecols][:, ecols]).tocsc()
+        qe = p.q[ecols] + P[ecols] @ fixed
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        sol = clarabel.DefaultSolver(Pee, qe, G, h, [clarabel.NonnegativeConeT(G.shape[0])], st).solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            return None
+        out = fixed.copy()
+        out[ecols] = np.asarray(sol.x)
+        return out
+
+    @staticmethod
+    def _qp_ok(p: StepProblem, ecols: np.ndarray) -> bool:
+        """True when the objective does not couple U with the extras (so the extras, fixed by
+        inequalities only, can be re-fitted afterwards) and no inequality involves U."""
+        if len(ecols) == 0 and (p.Ain is None or not p.Ain.shape[0]):
+            return True
+        P = sp.csr_matrix(p.P)
+        U = p.names.get("U", slice(0, 0))
+        if len(ecols) and abs(P[U][:, ecols]).sum() > 0:
+            return False
+        if p.Ain is not None and p.Ain.shape[0] and abs(sp.csr_matrix(p.Ain)[:, U]).sum() > 0:
+            return False
+        return True
+
+    # -------------------------------------------------------------------- solve
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        t0 = time.perf_counter()
+        m = problem.m
+        keep = np.zeros(m, dtype=bool)
+        if isinstance(warm, dict) and warm.get("m") == m and "active" in warm:
+            keep |= warm["active"]
+        if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
+            up, lo = block_slack(problem, warm["x"])
+            keep |= (up < self.near) | (lo < self.near)
+        ecols = self._extras(problem)
+        iters, solves, x = 0, 0, None
+        tol = self.cert_tol
+        x_prev = warm["x"] if isinstance(warm, dict) and len(warm.get("x", ())) == problem.N else None
+        for outer in range(self.max_outer):
+            if not keep.any() and self._qp_ok(problem, ecols):
+                from .direct import qp_minimizer
+
+                x = qp_minimizer(problem)  # no block kept: an equality-constrained QP in U
+            else:
+                res = self.inner.solve(self._relaxation(problem, keep),
+                                       warm={"x": x_prev} if x_prev is not None else None)
+                iters += res.iterations
+                x = res.x
+            solves += 1
+            x_prev = x
+            if keep.all():
+                break
+            scale = 1e-9 * max(1.0, abs(problem.objective(x)))
+            xr = self._refit(problem, x, ecols)
+            if xr is not None:
+                up, lo = block_slack(problem, xr)
+                viol = (up < -tol) | (lo < -tol)
+                if not viol.any() and problem.objective(xr) <= problem.objective(x) + scale:
+                    x = xr  # feasible, with the relaxation's (lower-bound) objective: optimal
+                    break
+            up, lo = block_slack(problem, x)
+            viol = (up < -tol) | (lo < -tol)
+            if not viol.any():
+                break  # the relaxation's own minimizer is feasible: optimal
+            add = (viol | (up < self.near) | (lo < self.near)) & ~keep
+            slack = np.minimum(up, lo)
+            slack[keep | add] = np.inf
+            extra = int(self.grow * m)
+            if extra:  # also take the next-closest blocks, so that the loop ends in a few solves
+                order = np.argsort(slack)[:extra]
+                add[order[slack[order] < 0.05]] = True
+            if not add.any():
+                add = ~keep
+            keep |= add
+        r = problem.residuals(x)
+        worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
+        certified = worst <= self.cert_tol and r["min_det"] > 0
+        if not certified:
+            # the relaxation with every block is the full problem: solve it as is
+            res = self.inner.solve(problem)
+            solves += 1
+            x = res.x
+            r = problem.residuals(x)
+            worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
+            certified = worst <= 1e-7 and r["min_det"] > 0
+            keep[:] = True
+        t1 = time.perf_counter()
+        return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+                          build_s=0.0, solve_s=t1 - t0, iterations=iters,
+                          info={"worst_violation": worst, "min_det": r["min_det"], "certified": bool(certified),
+                                "active": int(keep.sum()), "blocks": int(m), "solves": solves,
+                                "warm": {"m": m, "active": keep.copy(), "x": x.copy()}})

@@ -1,0 +1,73 @@
+"""The exact active-set backend agrees with clarabel on the full problem and certifies its output."""
+
+import numpy as np
+import pytest
+
+from bsi_icp.mesh.generate import bar
+from bsi_icp.sv import energies
+from bsi_icp.sv import problem as pb
+from bsi_icp.sv.polar import closest_rotation
+from bsi_icp.sv.solvers import get_solver
+from bsi_icp.sv.solvers.active import block_slack
+from bsi_icp.sv.spaces import Space
+from bsi_icp.sv.tetmesh import TetMesh
+
+
+def instance(energy, space, hard=True, angle=30.0):
+    V, T = bar(6, 2, 2)
+    mesh = TetMesh(V, T)
+    fixed = np.flatnonzero(V[:, 0] <= 0.5)
+    moved = np.flatnonzero(V[:, 0] >= 5.5)
+    th = np.deg2rad(angle)
+    R = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])
+    c = V[moved].mean(0)
+    tgt = (V[moved] - c) @ R.T + c + [-0.2, 0.0, 0.5]
+    h = pb.Handles(np.r_[fixed, moved], np.r_[V[fixed], tgt], hard=hard, weight=10.0)
+    tmpl = pb.build(mesh, energy, space, h)
+    # rotations of a bent map, so that the lower sets are not all R = I
+    U = V.copy()
+    U[:, 2] += 0.02 * V[:, 0] ** 2
+    return tmpl.round(closest_rotation(mesh.jacobians(U)))
+
+
+CASES = [("aaap", Space("bi", 1.4), True), ("aaap", Space("bsi", 1.2), True), ("arap", Space("bsi", 1.5), False),
+         ("arap", Space("bcd", 1.6), True), ("lscm", Space("none"), True), ("l1cm", Space("bsi", 1.4), True),
+         ("eqc", Space("eqc", 3.0), True), ("dirichlet", Space("bi", 1.5), False)]
+
+
+@pytest.mark.parametrize("energy,space,hard", CASES, ids=[f"{e}-{s.name}-{'hard' if h else 'soft'}" for e, s, h in CASES])
+def test_active_matches_clarabel(energy, space, hard):
+    p = instance(energy, space, hard)
+    ref = get_solver("clarabel").solve(p)
+    res = get_solver("active").solve(p)
+    assert res.info["certified"]
+    assert res.info["worst_violation"] <= 1e-9
+    assert res.objective == pytest.approx(ref.objective, rel=1e-4, abs=1e-9)
+
+
+def test_inactive_bounds_need_no_conic_solve():
+    # a generous bound: the unconstrained minimizer already satisfies every block
+    p = instance("aaap", Space("bsi", 3.0), angle=10.0)
+    res = get_solver("active").solve(p)
+    assert res.info["active"] == 0 and res.info["solves"] == 1
+    up, lo = block_slack(p, res.x)
+    assert min(up.min(), lo.min()) >= 0
+
+
+def test_warm_start_reuses_the_working_set():
+    p = instance("aaap", Space("bsi", 1.2))
+    solver = get_solver("active")
+    first = solver.solve(p)
+    again = solver.solve(p, warm=first.info["warm"])
+    assert again.info["solves"] <= first.info["solves"]
+    assert again.objective == pytest.approx(first.objective, rel=1e-6)
+
+
+def test_dropping_a_violated_block_is_caught():
+    # a tight bound with the lower LMI's rotation far from the map: the QP minimizer violates
+    # blocks, which must be detected and added; the result still satisfies all of them
+    p = instance("aaap", Space("bi", 1.3), angle=30.0)
+    res = get_solver("active").solve(p)
+    assert res.info["active"] > 0 and res.info["solves"] >= 2
+    up, lo = block_slack(p, res.x)
+    assert min(up.min(), lo.min()) >= -1e-9
