@@ -10,7 +10,7 @@ from bsi_icp.errors import ConfigError
 from bsi_icp.registration.align import align, umeyama
 from bsi_icp.sv.polar import closest_rotation
 
-TEETH = Path("/work/shared/data/teeth")
+TEETH = Path(__file__).resolve().parents[2] / "shared" / "data" / "teeth"  # ../shared/data beside the repo
 
 
 def blob(res=20):

@@ -8,7 +8,7 @@ import pytest
 from bsi_icp.errors import BsiIcpError, InputError, MeshError
 from bsi_icp.mesh.io import load_surface, load_tetmesh, mesh_defects, save_surface, save_tetmesh
 
-DATA = Path("/work/shared/data")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"  # ../shared/data beside the repo
 
 
 def _mesh():

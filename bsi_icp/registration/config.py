@@ -45,7 +45,7 @@ class RegistrationConfig(BaseModel):
     landmark_weight: float = Field(1.0, ge=0)
     landmark_decay: float = Field(0.9, gt=0, le=1.0, description="weight factor per iteration")
     # --- solver
-    solver: str = "admm"
+    solver: str = "active"
     seed: int = 0
 
     @model_validator(mode="after")

@@ -1,0 +1,113 @@
+"""Registration acceptance cases of the registration issue on ../shared/data, both methods.
+
+For each case: register with bsi-ICP and the baseline, write the outputs, then re-read the
+written cage files and recompute flips and the max scaled isometric distortion (with the
+scale stored in metrics.json), so the guarantee is checked on what was written.
+
+    python scripts/acceptance_register.py [--cases human,jump,teeth] [--out out/acceptance]
+        [--methods bsi,baseline] [--set key=value ...]
+
+Prints one table (markdown) and writes OUT/acceptance.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+DATA = ROOT.parent / "shared" / "data"
+
+BODY = {"align": "none", "cage_tets": 4000, "cage_margin": 0.02, "iterations": 30, "k_max": 2.5,
+        "delta": 0.1, "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
+TEETH = {"align": "similarity", "cage_tets": 1500, "iterations": 20, "k_max": 1.5, "delta": 0.05,
+         "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
+
+
+def cases(which):
+    h = DATA / "human"
+    t = DATA / "teeth"
+    out = []
+    if "human" in which:
+        out.append(("human test", h / "test_source.obj", h / "test_target.obj", BODY, None, "same-connectivity"))
+    if "jump" in which:
+        for tag in ("d03", "s005"):
+            out.append((f"jump {tag} +landmarks", h / "jump_source.obj", h / f"jump_target_{tag}.obj",
+                        dict(BODY, cage_tets=2500, iterations=25), h / f"jump_landmarks_{tag}.txt", "same-connectivity"))
+    if "jump-nolm" in which:
+        for tag in ("d03", "s005"):
+            out.append((f"jump {tag} no landmarks", h / "jump_source.obj", h / f"jump_target_{tag}.obj",
+                        dict(BODY, cage_tets=2500, iterations=25), None, "same-connectivity"))
+    if "teeth" in which:
+        for a, b in (("a10", "a13"), ("j01", "j02"), ("x03", "x04")):
+            for s, d in ((a, b), (b, a)):
+                out.append((f"teeth {s}->{d}", t / f"{s}.off", t / f"{d}.off", TEETH, None, None))
+    return out
+
+
+def check_written(folder: Path) -> dict:
+    """Flips and max scaled isometric distortion recomputed from the written cage files."""
+    import meshio
+
+    from bsi_icp import metrics
+    from bsi_icp.sv.tetmesh import TetMesh
+
+    rest = meshio.read(folder / "cage_rest.vtu")
+    dfm = meshio.read(folder / "cage_deformed.vtu")
+    m = json.loads((folder / "metrics.json").read_text())
+    mesh = TetMesh(rest.points, rest.cells_dict["tetra"])
+    per = metrics.tet_distortion(mesh.jacobians(dfm.points), m["scale"])
+    return {"written_flips": int(per["flipped"].sum()), "written_max_scaled": float(per["scaled_isometric"].max())}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", default="human,jump,teeth")
+    ap.add_argument("--methods", default="bsi,baseline")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "acceptance")
+    ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value (YAML values)")
+    args = ap.parse_args()
+    import yaml
+
+    from bsi_icp.registration.api import register
+
+    extra = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
+    rows = []
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, src, tgt, cfg, lm, gt in cases(args.cases.split(",")):
+        if not src.exists():
+            print(f"{name}: data not found ({src}), skipped")
+            continue
+        for method in args.methods.split(","):
+            c = dict(cfg, method=method, **extra)
+            if lm is not None:
+                c["landmarks"] = str(lm)
+            folder = args.out / f"{name.replace(' ', '_').replace('>', '')}_{method}"
+            t0 = time.perf_counter()
+            res = register(src, tgt, c, ground_truth=gt)
+            res.save(folder)
+            row = {"case": name, "method": method, "seconds": time.perf_counter() - t0,
+                   **{k: res.metrics.get(k) for k in ("gt_mean", "gt_initial_mean", "fit_rms", "scaled_isometric_max",
+                                                      "isometric_max", "flipped", "surface_flipped", "k_final",
+                                                      "cage_tets", "iterations")},
+                   "timings": res.timings, **check_written(folder)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+            (args.out / "acceptance.json").write_text(json.dumps(rows, indent=2))
+    print("\n| case | method | gt mean (initial) | fit RMS | max scaled dist (written) | flips (written) | surface flips | s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        gt = f"{r['gt_mean']:.4f} ({r['gt_initial_mean']:.4f})" if r["gt_mean"] is not None else "-"
+        print(f"| {r['case']} | {r['method']} | {gt} | {r['fit_rms']:.4f} | {r['written_max_scaled']:.4f} | "
+              f"{r['written_flips']} | {r['surface_flipped']} | {r['seconds']:.0f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
