@@ -8,6 +8,8 @@ by the eqc τ-loop); the output carries the per-tet singular values measured on 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 from pathlib import Path
 from typing import Literal, Optional, Union
@@ -135,10 +137,14 @@ def read_tetmesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
     if not path.is_file():
         raise InputError(f"{path}: mesh file not found")
-    try:
-        m = meshio.read(str(path))
-    except Exception as exc:  # meshio raises many types for unreadable files
-        raise InputError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})") from None
+    said = io.StringIO()
+    try:  # meshio raises many types; its vtu reader prints to stderr and raises SystemExit
+        with contextlib.redirect_stderr(said):
+            m = meshio.read(str(path))
+    except (Exception, SystemExit) as exc:
+        msg = " ".join((str(exc) if not isinstance(exc, SystemExit) else said.getvalue()).split())
+        raise InputError(f"{path}: cannot read the mesh ({msg or type(exc).__name__}); "
+                         "is it a volume mesh meshio reads?") from None
     tets = [c.data for c in m.cells if c.type == "tetra"]
     if not tets:
         kinds = ", ".join(sorted({c.type for c in m.cells})) or "no cells"
@@ -217,13 +223,16 @@ def handle_targets(V: np.ndarray, handles: list[Handle]) -> tuple[np.ndarray, np
 
 
 # ---------------------------------------------------------------------------------- run
-def deform(cfg: DeformConfig, base: Path | None = None, progress=None) -> dict:
-    """Run one deformation; returns a dict with mesh, U, per-tet metrics, summary, history."""
+def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=None) -> dict:
+    """Run one deformation; returns a dict with mesh, U, per-tet metrics, summary, history.
+
+    ``solver`` (an object with ``solve(problem, warm=None)``) overrides ``cfg.solver``.
+    """
     t0 = time.perf_counter()
     mesh = load_mesh(cfg.mesh, base)
     idx, tgt = handle_targets(mesh.V, cfg.handles)
     handles = pb.Handles(idx, tgt, hard=cfg.hard, weight=cfg.handle_weight)
-    solver = get_solver(cfg.solver)
+    solver = get_solver(cfg.solver) if solver is None else solver
     weights = {"aaap": cfg.aaap_weight} if cfg.aaap_weight else {}
     history: list = []
     if cfg.energy == "eqc":
@@ -259,8 +268,16 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None) -> dict:
         if not per["flipped"].any() else float("inf")
     summary["rounds"] = len(history)
     summary["seconds"] = time.perf_counter() - t0
+    if cfg.energy == "eqc":  # rounds = outer τ-iterations; k = the bound of the last accepted one
+        kept = [h["eqc"] for h in history if h["eqc"]["tau"] <= 0 or h["eqc"]["outer"] == 0]
+        summary["eqc_outer"] = len(history)
+        summary["inner_rounds"] = int(sum(h["eqc"]["rounds"] for h in history))
+        k_final = kept[-1]["k"] if kept else cfg.eqc_k0
+    else:
+        summary["inner_rounds"] = len(history)
+        k_final = cfg.k
     summary.update({"energy": cfg.energy, "space": cfg.space if cfg.energy != "eqc" else "eqc",
-                    "k": cfg.k, "solver": cfg.solver, "tets": mesh.m, "vertices": mesh.n})
+                    "k": k_final, "solver": cfg.solver, "tets": mesh.m, "vertices": mesh.n})
     return {"mesh": mesh, "U": U, "per_tet": per, "metrics": summary, "history": history}
 
 

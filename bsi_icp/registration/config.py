@@ -21,7 +21,7 @@ class RegistrationConfig(BaseModel):
     align: Literal["none", "similarity", "global"] = "similarity"
     cage: Literal["enclosing", "interior"] = "enclosing"
     cage_tets: int = Field(3000, ge=50, le=500_000)
-    cage_margin: float = Field(0.05, gt=0, le=1.0)
+    cage_margin: float = Field(0.02, gt=0, le=1.0)
     hks_eigenpairs: int = Field(100, ge=2)
     hks_times: int = Field(16, ge=1)
     # --- ICP loop
@@ -29,17 +29,17 @@ class RegistrationConfig(BaseModel):
     rounds: int = Field(2, ge=1, description="Algorithm 2 rounds per ICP iteration")
     tolerance: float = Field(1e-5, ge=0, description="stop when the fit improves by less (relative)")
     lambda_fit: float = Field(1.0, gt=0)
-    lambda_smooth: float = Field(0.01, ge=0, description="aaap weight")
+    lambda_smooth: float = Field(1e-4, ge=0, description="aaap weight")
     hks_weights: bool = True
     reject_distance: Optional[float] = Field(None, gt=0, description="drop pairs farther than this many median distances")
     reject_angle: Optional[float] = Field(None, gt=0, le=180, description="drop pairs whose normals differ more (degrees)")
     # --- bsi-ICP: k^(n) = 1 + nΔ up to k_max
-    k_max: float = Field(2.0, ge=1.0)
-    delta: float = Field(0.05, gt=0)
+    k_max: float = Field(2.5, ge=1.0)
+    delta: float = Field(0.1, gt=0)
     # --- baseline: λ_r^(n) = λ_r^max / δ^n down to λ_r^min
-    lambda_r_max: float = Field(10.0, gt=0)
-    lambda_r_min: float = Field(0.05, gt=0)
-    delta_r: float = Field(1.5, gt=1.0)
+    lambda_r_max: float = Field(0.1, gt=0)
+    lambda_r_min: float = Field(5e-4, gt=0)
+    delta_r: float = Field(1.3, gt=1.0)
     # --- landmarks
     landmarks: Optional[str] = None
     landmark_weight: float = Field(1.0, ge=0)

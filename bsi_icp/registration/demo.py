@@ -7,8 +7,9 @@ from pathlib import Path
 from ..atomic import write_json
 from ..mesh.shapes import demo_pair
 
-DEMO_CONFIG = {"align": "similarity", "cage": "enclosing", "cage_tets": 1500, "iterations": 25, "rounds": 2,
-               "k_max": 1.6, "delta": 0.05, "lambda_smooth": 0.01}
+DEMO_CONFIG = {"align": "similarity", "cage": "enclosing", "cage_tets": 800, "iterations": 15, "rounds": 2,
+               "k_max": 1.8, "delta": 0.1, "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4,
+               "delta_r": 1.3, "hks_eigenpairs": 50}
 
 
 def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool = True, echo=print) -> dict:

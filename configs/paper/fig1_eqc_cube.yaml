@@ -14,4 +14,6 @@ handles:
 hard: true
 energy: eqc
 eqc_k0: 50
-max_rounds: 30
+max_rounds: 6
+eps: 1.0e-3
+eqc_max_outer: 10

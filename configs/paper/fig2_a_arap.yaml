@@ -7,9 +7,9 @@ handles:
     rotate:
       - {axis: [1, 0, 0], degrees: 70}
       - {axis: [0, 1, 0], degrees: 45}
-    translate: [-10, 0, 10]
+    translate: [-16, 0, 8]
 hard: true
-max_rounds: 30
+max_rounds: 300
 eps: 1.0e-4
 energy: arap
 space: none

@@ -7,10 +7,13 @@ handles:
     rotate:
       - {axis: [1, 0, 0], degrees: 70}
       - {axis: [0, 1, 0], degrees: 45}
-    translate: [-10, 0, 10]
-hard: true
-max_rounds: 30
-eps: 1.0e-4
+    translate: [-16, 0, 8]
+# hard handles: phase I stalls at t = 0.016 > 0 on this bar (no strictly feasible start found),
+# so the handles are soft (weight handle_weight = 1000); metrics.json reports the handle residual
+hard: false
+handle_weight: 1000
+max_rounds: 20
+eps: 1.0e-3
 energy: aaap
 space: bsi
 k: 1.4142135623730951

@@ -7,9 +7,9 @@ handles:
     rotate:
       - {axis: [1, 0, 0], degrees: 70}
       - {axis: [0, 1, 0], degrees: 45}
-    translate: [-10, 0, 10]
+    translate: [-16, 0, 8]
 hard: true
-max_rounds: 30
-eps: 1.0e-4
+max_rounds: 6
+eps: 1.0e-3
 energy: l1cm
 space: none

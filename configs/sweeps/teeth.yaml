@@ -3,6 +3,12 @@
 # baseline (the paper's Figure 6 comparison). No dense ground truth: fit, distortion, flips.
 #   bsi-icp sweep configs/sweeps/teeth.yaml --workers 2
 #   bsi-icp report out/sweeps/teeth -o out/sweeps/teeth/report.html
+#
+# This is the LIGHT, CI-size setting (about 20-30 s per run on 2 cores, 32 runs): a coarse
+# cage (~600 tets), 10 ICP iterations, 1 Algorithm-2 round per iteration, 30 HKS
+# eigenpairs. bsi and the baseline get the same cage, iterations and smoothness weight, so
+# the comparison is fair; for paper-size runs raise cage_tets (3000+), iterations (30),
+# rounds (2) and hks_eigenpairs (100, the RegistrationConfig defaults).
 name: teeth
 output: ../../out/sweeps/teeth          # relative to this file: <repo>/out/sweeps/teeth
 time_limit: 1800                        # seconds per run
@@ -17,16 +23,22 @@ methods:
     params:
       align: similarity                 # each tooth is in its own scanner pose and scale
       cage: enclosing
-      cage_tets: 3000
-      iterations: 30
-      k_max: 2.0
-      delta: 0.05
+      cage_tets: 600
+      iterations: 10
+      rounds: 1
+      hks_eigenpairs: 30
+      lambda_smooth: 1.0e-4
+      k_max: 2.0                        # k^(n) = 1 + n*delta up to k_max
+      delta: 0.1
   - name: baseline
     params:
       align: similarity
       cage: enclosing
-      cage_tets: 3000
-      iterations: 30
-      lambda_r_max: 10.0
-      lambda_r_min: 0.05
-      delta_r: 1.5
+      cage_tets: 600
+      iterations: 10
+      rounds: 1
+      hks_eigenpairs: 30
+      lambda_smooth: 1.0e-4
+      lambda_r_max: 0.1                 # lambda_r^(n) = lambda_r_max / delta_r^n down to lambda_r_min
+      lambda_r_min: 5.0e-4
+      delta_r: 1.3

@@ -82,14 +82,12 @@ def lmi_rows(problem: StepProblem) -> tuple[list, list, list]:
     return A_blocks, b_blocks, cones
 
 
-def reference_point(problem: StepProblem, warm=None) -> np.ndarray:
-    """A point near the solution to shift the problem to: the warm iterate when one is given,
-    else the minimizer of the objective under the equalities alone (cones dropped)."""
+def reference_point(problem: StepProblem, warm=None) -> np.ndarray | None:
+    """A point near the solution to shift the problem to: the warm iterate (a dict with
+    ``x``, as the previous round's result carries), or None."""
     if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
         return np.asarray(warm["x"], dtype=float)
-    from .direct import qp_minimizer
-
-    return qp_minimizer(problem)
+    return None
 
 
 class ClarabelSolver:
@@ -111,7 +109,7 @@ class ClarabelSolver:
         self.verbose, self.tol, self.max_iter, self.settings = verbose, tol, max_iter, settings
         self.almost_tol = almost_tol
 
-    def assemble(self, problem: StepProblem, x_ref: np.ndarray | None = None):
+    def assemble(self, problem: StepProblem, x_ref: np.ndarray | None = None, scale: bool = True):
         """(P_upper, q, A, b, cone list) in Clarabel's form, in the shifted unknown d = x − x_ref."""
         import clarabel
 
@@ -142,16 +140,14 @@ class ClarabelSolver:
             q = q + problem.P @ x_ref
             b = b - A @ x_ref
         mag = max(np.abs(P.data).max() if P.nnz else 0.0, np.abs(q).max() if len(q) else 0.0)
-        if mag > 0:
+        if scale and mag > 0:
             P, q = P / mag, q / mag
         return P, q, A, b, cones
 
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def _attempt(self, problem: StepProblem, x_ref: np.ndarray | None, scale: bool):
         import clarabel
 
-        t0 = time.perf_counter()
-        x_ref = reference_point(problem, warm)
-        P, q, A, b, cones = self.assemble(problem, x_ref)
+        P, q, A, b, cones = self.assemble(problem, x_ref, scale=scale)
         st = clarabel.DefaultSettings()
         st.verbose = self.verbose
         st.max_iter = self.max_iter
@@ -160,26 +156,44 @@ class ClarabelSolver:
             st.reduced_tol_gap_abs = st.reduced_tol_gap_rel = st.reduced_tol_feas = self.almost_tol
         for key, val in self.settings.items():
             setattr(st, key, val)
-        t1 = time.perf_counter()
-        solver = clarabel.DefaultSolver(P, q, A, b, cones, st)
-        sol = solver.solve()
-        t2 = time.perf_counter()
-        status = str(sol.status)
-        if "PrimalInfeasible" in status:  # DualInfeasible means unbounded: a SolverError below
-            raise InfeasibleError(f"clarabel: the step problem is infeasible (status {status})")
-        x = np.asarray(sol.x) + x_ref
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, st).solve()
+        x = np.asarray(sol.x) + (x_ref if x_ref is not None else 0.0)
+        return sol, x, str(sol.status)
+
+    def _acceptable(self, problem, sol, x, status):
         gap = abs(sol.obj_val - sol.obj_val_dual) / max(1.0, abs(sol.obj_val))
         worst = problem.worst_violation(x) if status in ("Solved", "AlmostSolved") else np.inf
-        out_status = "solved"
-        if status == "AlmostSolved" and self.almost_tol > 0 and gap <= self.almost_tol \
-                and worst <= self.almost_tol:
-            out_status = "almost_solved"
+        if status == "Solved":
+            return "solved", gap, worst
+        if status == "AlmostSolved" and self.almost_tol > 0 and gap <= self.almost_tol and worst <= self.almost_tol:
+            return "almost_solved", gap, worst
+        return None, gap, worst
+
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        t0 = time.perf_counter()
+        # First relative to the warm iterate with the objective scaled to order one (accurate
+        # on small objectives); if clarabel stalls on that form, the plain form as given.
+        attempts = []
+        x_ref = reference_point(problem, warm)
+        if x_ref is not None:
+            attempts.append((x_ref, True))
+        attempts.append((None, False))
+        t1 = time.perf_counter()
+        for i, (ref, scale) in enumerate(attempts):
+            sol, x, status = self._attempt(problem, ref, scale)
+            out_status, gap, worst = self._acceptable(problem, sol, x, status)
+            if out_status is not None:
+                break
+            if i + 1 == len(attempts):
+                if "PrimalInfeasible" in status:  # DualInfeasible means unbounded: SolverError
+                    raise InfeasibleError(f"clarabel: the step problem is infeasible (status {status})")
+                raise SolverError(f"clarabel did not solve the step problem: status {status} after "
+                                  f"{sol.iterations} iterations (relative gap {gap:.1e}, {problem.m} blocks, "
+                                  f"{problem.N} unknowns); try ClarabelSolver(tol=1e-7) or another backend")
+        if out_status == "almost_solved":
             warnings.warn(f"clarabel: AlmostSolved accepted (relative gap {gap:.1e}, measured "
                           f"violation {worst:.1e}, both ≤ {self.almost_tol:g})", stacklevel=2)
-        elif status != "Solved":
-            raise SolverError(f"clarabel did not solve the step problem: status {status} after "
-                              f"{sol.iterations} iterations (relative gap {gap:.1e}, {problem.m} blocks, "
-                              f"{problem.N} unknowns); try ClarabelSolver(tol=1e-7) or another backend")
+        t2 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status=out_status, backend=self.name,
                           build_s=t1 - t0, solve_s=t2 - t1, iterations=int(sol.iterations),
                           info={"worst_violation": worst, "gap": gap, "clarabel_status": status,

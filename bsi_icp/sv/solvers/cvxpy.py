@@ -109,6 +109,7 @@ class CvxpySolver:
 
         t0 = time.perf_counter()
         x_ref = reference_point(problem, warm)
+        x_ref = np.zeros(problem.N) if x_ref is None else x_ref
         prob, x = self.model(problem, x_ref)
         t1 = time.perf_counter()
         try:
