@@ -126,8 +126,7 @@ def _tetwild(V, F, target_tets, epsilon=1e-3, tries=3):
     L = (vol * 6 * np.sqrt(2) / target_tets) ** (1 / 3) if vol > 0 else 0.1 * diag
     best = None
     for _ in range(tries):
-        TV, TT = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_abs=float(L),
-                                          epsilon=epsilon, num_threads=1, quiet=True)
+        TV, TT = _quiet_tetwild(pytetwild, V, F, L, epsilon)
         m = len(TT)
         if best is None or abs(m - target_tets) < abs(len(best[1]) - target_tets):
             best = (np.asarray(TV, float), np.asarray(TT, np.int64))
@@ -139,6 +138,21 @@ def _tetwild(V, F, target_tets, epsilon=1e-3, tries=3):
         raise MeshError("tetwild produced no tets for this surface; try the voxel method")
     used, TT = np.unique(TT, return_inverse=True)
     return TV[used], _orient(TV[used], TT.reshape(-1, 4))
+
+
+def _quiet_tetwild(pytetwild, V, F, L, epsilon):
+    """pytetwild.tetrahedralize, removing the ``__tracked_surface.stl`` fTetWild leaves in the
+    working directory."""
+    from pathlib import Path
+
+    junk = Path("__tracked_surface.stl")
+    existed = junk.exists()
+    try:
+        return pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_abs=float(L),
+                                        epsilon=epsilon, num_threads=1, quiet=True)
+    finally:
+        if not existed:
+            junk.unlink(missing_ok=True)
 
 
 def _closed_volume(V, F):
