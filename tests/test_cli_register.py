@@ -1,0 +1,68 @@
+"""`bsi-icp register` turns every bad input into one line on stderr and exit code 2."""
+
+import numpy as np
+import pytest
+
+from bsi_icp.cli import main
+from bsi_icp.mesh.io import save_surface
+from bsi_icp.mesh.shapes import icosphere
+
+
+def run(args, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    return exc.value.code, err
+
+
+@pytest.fixture
+def good(tmp_path):
+    V, F = icosphere(2)
+    save_surface(tmp_path / "good.ply", V, F)
+    return tmp_path / "good.ply"
+
+
+def write_off(path, V, F):
+    lines = ["OFF", f"{len(V)} {len(F)} 0"] + [" ".join(map(str, v)) for v in V] + \
+            [f"3 {' '.join(map(str, f))}" for f in F]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_text(path, text):
+    path.write_text(text)
+    return path
+
+
+CASES = {
+    "missing": lambda d: d / "nope.obj",
+    "unknown format": lambda d: write_text(d / "mesh.abc", "x"),
+    "empty": lambda d: write_off(d / "empty.off", np.zeros((0, 3)), np.zeros((0, 3), int)),
+    "nan": lambda d: write_off(d / "nan.off", np.array([[0, 0, 0], [1, 0, 0], [0, float("nan"), 0]]), np.array([[0, 1, 2]])),
+    "face index": lambda d: write_off(d / "idx.off", np.eye(3), np.array([[0, 1, 7]])),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_source_exits_2_with_one_line(case, good, tmp_path, capsys):
+    bad = CASES[case](tmp_path)
+    code, err = run(["register", str(bad), str(good), "-o", str(tmp_path / "out"), "-q"], capsys)
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("error:") and str(bad.name) in err[0]
+    assert not (tmp_path / "out" / "metrics.json").exists()
+
+
+def test_interior_cage_of_open_surface_is_refused(good, tmp_path, capsys):
+    V, F = icosphere(2)
+    keep = V[F].mean(1)[:, 2] < 0.5  # cut a cap off: an open surface
+    save_surface(tmp_path / "open.ply", V, F[keep])
+    code, err = run(["register", str(tmp_path / "open.ply"), str(good), "--cage", "interior",
+                     "--align", "none", "-o", str(tmp_path / "out"), "-q"], capsys)
+    assert code == 2 and "open" in err[0] and "enclosing" in err[0]
+
+
+def test_unknown_config_field_names_file_line_field(good, tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("method: bsi\nk_maxx: 2\n")
+    code, err = run(["register", str(good), str(good), "--config", str(cfg), "-q"], capsys)
+    assert code == 2 and f"{cfg}:2" in err[0] and "k_maxx" in err[0]
