@@ -100,3 +100,38 @@ def test_report_from_real_runs(tmp_path):
     assert "Pair a2-&gt;a1: isometric distortion of every element, snap vs snap_half." in text
     assert "No run has a saved deformed mesh" not in text
     assert len(re.findall(r'src="data:image/png;base64,', text)) == 5   # fig6, distribution, 2 renders, timings
+
+
+def _rotation(axis, angle) -> np.ndarray:
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_render_rest_of_a_registration_run_is_the_aligned_source(tmp_path):
+    """A registration run's deformed source is in the target's frame (after a similarity);
+    measured against the raw source, a half turn reverses every normal. The report measures
+    it against the aligned source: from the run's alignment.txt, else a fitted similarity."""
+    from bsi_icp.metrics import triangle_distortion
+    from bsi_icp.report.data import SweepData, rest_shape, similarity_fit
+
+    rng = np.random.default_rng(1)
+    S = rng.normal(size=(60, 3))
+    F = np.array([[i, i + 1, i + 2] for i in range(58)])
+    R = _rotation([1, 2, 0.5], 2.8)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = 1.7 * R, [3.0, -1.0, 0.5]
+    D = S @ M[:3, :3].T + M[:3, 3]
+    assert triangle_distortion(S, D, F)["flipped"].sum() > 0        # the naive measure is wrong
+    assert np.allclose(similarity_fit(S, D), M, atol=1e-9)
+    data = SweepData("t", tmp_path, [], {})
+    (tmp_path / "run").mkdir()
+    tet_row = {"output_dir": "run", "element": "tet"}
+    rest = rest_shape(data, tet_row, S, D)                           # no alignment.txt: fitted
+    per = triangle_distortion(rest, D, F)
+    assert per["flipped"].sum() == 0 and np.allclose(per["isometric"], 1.0)
+    M2 = M.copy()
+    M2[:3, 3] += 1.0
+    np.savetxt(tmp_path / "run" / "alignment.txt", M2)               # the saved one wins
+    assert np.allclose(rest_shape(data, tet_row, S, D), S @ M2[:3, :3].T + M2[:3, 3])
+    assert rest_shape(data, {"output_dir": None, "element": "triangle"}, S, D) is S

@@ -122,3 +122,42 @@ def deformed_mesh(data: SweepData, row: dict):
     if D.shape != S.shape:
         return None
     return S, F, D, T, G
+
+
+def similarity_fit(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``(4, 4)`` [sR | t], det R = +1, minimizing Σ|sR x_i + t − y_i|² over ``X, Y (n, 3)``
+    (Umeyama 1991: R from the SVD of the cross-covariance, s = tr(ΣD) / var X)."""
+    mx, my = X.mean(axis=0), Y.mean(axis=0)
+    Xc, Yc = X - mx, Y - my
+    U, d, Vt = np.linalg.svd(Yc.T @ Xc / len(X))
+    e = np.array([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = (U * e) @ Vt
+    s = float(np.sum(d * e) / max(np.mean(np.sum(Xc * Xc, axis=1)), 1e-300))
+    M = np.eye(4)
+    M[:3, :3] = s * R
+    M[:3, 3] = my - s * R @ mx
+    return M
+
+
+def rest_shape(data: SweepData, row: dict, S: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """The rest ``(n, 3)`` against which the deformed source ``D`` of ``row`` is measured.
+
+    A registration run (bsi, baseline) deforms the source *after* a similarity alignment into
+    the target's frame, so its rest is the aligned source (the run's ``alignment.txt``; for
+    runs saved without it, S when the run had ``align: none``, else the similarity fitted
+    from S to D): measured against the raw source, a large rotation alone reverses normals
+    and every triangle looks flipped.
+    Surface methods (peers) deform the raw source: their rest is S.
+    """
+    from bsi_icp.sweep.methods import ALIGNMENT_FILE
+
+    d = data.run_dir(row)
+    path = d / ALIGNMENT_FILE if d is not None else None
+    if path is not None and path.is_file():
+        M = np.loadtxt(path).reshape(4, 4)
+    elif row.get("element") == "tet" and (row.get("params") or {}).get("align", "similarity") != "none":
+        M = similarity_fit(S, D)
+    else:
+        return S
+    return S @ M[:3, :3].T + M[:3, 3]
+

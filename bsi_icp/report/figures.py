@@ -67,7 +67,10 @@ def figure6(rows: list[dict], fit_key: str = "fit_rms") -> bytes:
             ax.yaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:.3g}"))
         else:
             ax.set_yscale("symlog", linthresh=1)
+            ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         ylim = ax.get_ylim()
+        if not logy:  # counts: start at 0, and keep 0, 1, 10 readable when every run has none
+            ylim = (-0.5, max(ylim[1], 10.0))
         for xs, c in tops:
             if len(xs):
                 ax.scatter(xs, np.full(len(xs), ylim[1]), marker="^", s=30, color=c, clip_on=False)
@@ -123,19 +126,30 @@ def _surface(ax, V, F, colors=None, title="", max_faces: int = 12000):
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
+    try:  # the default 3D view leaves a wide empty margin around the unit box
+        ax.set_box_aspect((1, 1, 1), zoom=1.4)
+    except TypeError:  # matplotlib < 3.6: no zoom
+        pass
     ax.set_axis_off()
     ax.set_title(title, fontsize=9)
 
 
-def renders(pair: str, S, F, T, G, deformed: dict[str, np.ndarray], vmax: Optional[float] = None) -> bytes:
-    """One row: source, each deformed source (coloured by per-triangle isometric distortion), target."""
+def renders(pair: str, S, F, T, G, deformed: dict[str, np.ndarray], vmax: Optional[float] = None,
+            rests: Optional[dict[str, np.ndarray]] = None) -> bytes:
+    """One row: source, each deformed source (coloured by per-triangle isometric distortion), target.
+
+    ``rests[m]`` is the rest shape method m's map is measured from (the aligned source for
+    registration runs, see data.rest_shape); S where not given.
+    """
     from bsi_icp.metrics import triangle_distortion
+
+    rests = rests or {}
 
     n = 2 + len(deformed)
     fig = plt.figure(figsize=(3.3 * n, 3.6))
     ax = fig.add_subplot(1, n, 1, projection="3d")
     _surface(ax, S, F, title=f"source ({pair.split('->')[0]})")
-    dist = {m: triangle_distortion(S, D, F)["isometric"] for m, D in deformed.items()}
+    dist = {m: triangle_distortion(rests.get(m, S), D, F)["isometric"] for m, D in deformed.items()}
     fin = np.concatenate([d[np.isfinite(d)] for d in dist.values()] or [np.array([1.0])])
     vmax = vmax or max(float(np.percentile(fin, 99)) if len(fin) else 2.0, 1.01)
     norm = matplotlib.colors.Normalize(1.0, vmax)
@@ -167,6 +181,7 @@ def timings(rows: list[dict], stages: Sequence[str]) -> bytes:
         ax.barh(methods, vals, left=left, color=cmap(j % 20), label=st)
         left += vals
     ax.set_xlabel("mean seconds per run")
-    ax.legend(fontsize=8, ncol=min(len(stages), 6), loc="lower right")
+    # below the axes: inside, it hides the bars of the last method
+    ax.legend(fontsize=8, ncol=min(len(stages), 6), loc="upper center", bbox_to_anchor=(0.5, -0.16 - 0.3 / len(methods)))
     ax.grid(True, axis="x", alpha=0.3)
     return png(fig)

@@ -21,7 +21,7 @@ td.t,th.t{text-align:left}th{background:#f3f3f3;position:sticky;top:0}
 table.sortable th{cursor:pointer}table.sortable th:hover{background:#e4e4ff}
 tr:nth-child(even){background:#fafafa}.wrap{max-height:70vh;overflow:auto}
 img{max-width:100%;border:1px solid #eee}figure{margin:.8em 0}figcaption{font-size:12px;color:#555}
-td.bad{color:#b00}
+td.bad{color:#b00}td.w{white-space:normal;min-width:12em;max-width:48em}
 """
 
 # sorts on data-v (numeric when every value parses) and flips the direction on a second click
@@ -78,8 +78,8 @@ def table(t: Table) -> str:
     body = []
     for r in t.rows:
         cells = []
-        for v, n in zip(r, num_cols):
-            c = [] if n else ["t"]
+        for j, (v, n) in enumerate(zip(r, num_cols)):
+            c = ([] if n else ["t"]) + (["w"] if j in t.wrap else [])
             if isinstance(v, str) and v in ("error", "timeout"):
                 c.append("bad")
             attr = f' class="{" ".join(c)}"' if c else ""

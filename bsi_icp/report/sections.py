@@ -14,7 +14,7 @@ from typing import Optional, Sequence, Union
 import numpy as np
 
 from bsi_icp.report import figures
-from bsi_icp.report.data import SweepData, deformed_mesh, per_element
+from bsi_icp.report.data import SweepData, deformed_mesh, per_element, rest_shape
 
 
 @dataclass
@@ -35,6 +35,7 @@ class Table:
     rows: list[list]
     sortable: bool = False
     id: str = ""
+    wrap: tuple = ()  # indices of columns whose long text may wrap (HTML)
 
 
 Block = Union[Text, Image, Table]
@@ -48,6 +49,18 @@ class Section:
 
 def params_label(params: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(params.items())) or "defaults"
+
+
+def split_params(rows: list[dict]) -> tuple[dict, dict]:
+    """``(fixed, varying)`` per method: the parameters every run of a method shares (name ->
+    value), and per method the names whose value differs between its runs."""
+    fixed, varying = {}, {}
+    for m in sorted({r["method"] for r in rows}):
+        ps = [r["params"] for r in rows if r["method"] == m]
+        names = set().union(*ps)
+        same = {k: ps[0][k] for k in names if all(k in p and p[k] == ps[0][k] for p in ps)}
+        fixed[m], varying[m] = same, sorted(names - set(same))
+    return fixed, varying
 
 
 def run_label(row: dict, many: bool) -> str:
@@ -82,6 +95,10 @@ def overview(data: SweepData) -> Section:
                      _median(r["metrics"].get("gt_mean") for r in ok),
                      _median(r["timings"].get("total") for r in ok)])
     sec.blocks.append(Table(header, rows))
+    fixed, varying = split_params(data.rows)
+    sec.blocks.append(Table(["method", "parameters shared by all its runs", "parameters that vary"],
+                            [[m, params_label(fixed[m]), ", ".join(varying[m]) or "-"] for m in data.methods],
+                            wrap=(1,)))
     return sec
 
 
@@ -103,14 +120,19 @@ def figure6_section(data: SweepData, fit_key: str) -> Section:
 
 def runs_table(data: SweepData) -> Section:
     keys = data.metric_keys()
+    _, varying = split_params(data.rows)
     header = ["pair", "method", "params", "status", "element"] + keys + ["total s", "output"]
-    rows = [[r["pair"], r["method"], params_label(r["params"]), r["status"], r["element"] or ""]
+    # a method's shared parameters are listed once in the overview; here only what varies
+    rows = [[r["pair"], r["method"], params_label({k: r["params"][k] for k in varying[r["method"]] if k in r["params"]})
+             if varying[r["method"]] else "as in overview", r["status"], r["element"] or ""]
             + [r["metrics"].get(k) for k in keys] + [r["timings"].get("total"), r["output_dir"] or ""]
             for r in data.rows]
     sec = Section("All runs")
     sec.blocks.append(Text("Click a column header to sort. Distortions of flipped elements are infinite; "
-                           "ground-truth errors (gt_*) are given where source and target share connectivity."))
-    sec.blocks.append(Table(header, rows, sortable=True, id="runs"))
+                           "ground-truth errors (gt_*) are given where source and target share connectivity. "
+                           "params: the parameters that vary between a method's runs (the shared ones are in "
+                           "the overview)."))
+    sec.blocks.append(Table(header, rows, sortable=True, id="runs", wrap=(2,)))
     return sec
 
 
@@ -154,7 +176,7 @@ def renders_section(data: SweepData, render_pairs: Optional[Sequence[str]], max_
     pairs = pairs[:max_renders] if not render_pairs else pairs
     done = 0
     for i, p in enumerate(pairs):
-        deformed, base = {}, None
+        deformed, rests, base = {}, {}, None
         for m in data.methods:
             run = next((r for r in data.ok if r["pair"] == p and r["method"] == m), None)
             if run is None:
@@ -164,11 +186,13 @@ def renders_section(data: SweepData, render_pairs: Optional[Sequence[str]], max_
                 continue
             base = base or got
             deformed[m] = got[2]
+            rests[m] = rest_shape(data, run, got[0], got[2])
         if base is None:
             continue
         S, F, _, T, G = base
         sec.blocks.append(Image(f"{p}: source, deformed source per method (coloured by triangle distortion), target",
-                                figures.renders(p, S, F, T, G, deformed), f"render_{i}"))
+                                figures.renders(p, S, F, T, G, deformed, rests=rests),
+                                f"render_{i}"))
         done += 1
     if not done:
         sec.blocks.append(Text("No run has a saved deformed mesh to render."))

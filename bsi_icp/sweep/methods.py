@@ -168,6 +168,9 @@ class MethodOutput:
     history: list = field(default_factory=list)
 
 
+ALIGNMENT_FILE = "alignment.txt"  # 4x4 [sR | t] of the initial alignment, registration runs
+
+
 def _registration(method: str, source, target, params, ground_truth, landmarks, seed) -> MethodOutput:
     from bsi_icp.registration.api import register
 
@@ -179,6 +182,9 @@ def _registration(method: str, source, target, params, ground_truth, landmarks, 
 
     def save(out: Path) -> Optional[str]:
         res.save(out)
+        # the deformed source lives in the target's frame: reports need the similarity
+        # x -> sRx + t that took the source there, to measure distortion against the aligned rest
+        np.savetxt(Path(out) / ALIGNMENT_FILE, np.asarray(res.alignment, dtype=float))
         meshes = sorted((not p.stem.endswith("_deformed"), p.name) for p in Path(out).iterdir()
                         if p.suffix.lower() == suffix and not p.name.startswith("cage_"))
         return meshes[0][1] if meshes else None
