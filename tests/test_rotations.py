@@ -301,7 +301,7 @@ def test_cli_mean_matrix_headerless_and_axis_angle_json(runner, tmp_path):
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
     got = Rot.from_rotvec(np.radians(out["angle_deg"]) * np.array(out["axis"])).as_matrix()
-    assert ref_dist(got, rot.karcher_mean(R, w, 4).mean) <= 1e-9
+    assert ref_dist(got, rot.karcher_mean(R, w, 4).mean) <= 1e-7  # the solver tolerance: the file path rounds the input
 
 
 @pytest.mark.parametrize("name,text,where", [
