@@ -7,13 +7,11 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import sys
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from .errors import BsiIcpError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Non-rigid registration with bounded isometric distortion and no flipped tets.")
@@ -71,12 +69,10 @@ def _root():
 
 
 def main(argv: list[str] | None = None) -> None:
+    from .commands import run_app
+
     _register_commands()
-    try:
-        app(args=argv, prog_name="bsi-icp")
-    except BsiIcpError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        sys.exit(exc.exit_code)
+    run_app(app, argv, "bsi-icp")
 
 
 if __name__ == "__main__":

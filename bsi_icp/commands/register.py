@@ -26,7 +26,7 @@ def register_cmd(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ):
     """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
-    from ..config_io import load_config, read_yaml
+    from ..config_io import load_config
     from ..registration.api import register
     from ..registration.config import RegistrationConfig
 

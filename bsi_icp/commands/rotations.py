@@ -23,7 +23,6 @@ import io
 import json
 import math
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -32,7 +31,7 @@ import numpy as np
 import typer
 from scipy.spatial.transform import Rotation
 
-from ..errors import BsiIcpError, InputError
+from ..errors import InputError
 from ..sv.polar import closest_rotation
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -629,12 +628,10 @@ def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="fold
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Standalone entry: ``python -m bsi_icp.commands.rotations``."""
-    try:
-        app(args=argv, prog_name="bsi-icp rotations")
-    except BsiIcpError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        sys.exit(exc.exit_code)
+    """Standalone entry (``python -m bsi_icp.commands.rotations``)."""
+    from bsi_icp.commands import run_app
+
+    run_app(app, argv, "bsi-icp rotations")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ handling as the CLI (a BsiIcpError prints one line and exits with code 2).
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import List, Optional
 
@@ -103,14 +102,11 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Dataset swee
 attach(app)
 
 
-def main(argv: Optional[list[str]] = None) -> None:
-    from bsi_icp.errors import BsiIcpError
+def main(argv: list[str] | None = None) -> None:
+    """Standalone entry (``python -m bsi_icp.commands.sweep``)."""
+    from bsi_icp.commands import run_app
 
-    try:
-        app(args=argv, prog_name="python -m bsi_icp.commands.sweep")
-    except BsiIcpError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        sys.exit(exc.exit_code)
+    run_app(app, argv, "python -m bsi_icp.commands.sweep")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ f and g_i are Python callables ``(A, gamma, Gamma) -> cvxpy expression`` on cvxp
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 

@@ -111,7 +111,7 @@ def build(mesh: TetMesh, energy: str = "arap", space: Space = Space(), handles: 
     if extra is not None:
         quad_u = quad_u + extra
 
-    ineq_rows, ineq_rhs = [], []
+    ineq_rows = []
     upper_terms = spec.upper_cols if spec else []
     lower_terms = spec.lower_cols if spec else []
     upper_const = spec.upper_const if spec else None

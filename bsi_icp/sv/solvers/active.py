@@ -29,8 +29,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ...errors import InfeasibleError, SolverError
-from ..step import Bound, StepProblem, StepResult, pad_columns
+from ..step import Bound, StepProblem, StepResult
 
 
 def block_slack(problem: StepProblem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
