@@ -65,6 +65,8 @@ def main():
     ap.add_argument("--clarabel-max", type=int, default=16000,
                     help="skip clarabel above this many tets (it takes > 10 min per round at 64k)")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--fast", nargs="+", default=["active", "admm"],
+                    help="backends compared with clarabel (active: exact working set; admm)")
     args = ap.parse_args()
     print(f"{'tets':>6} {'case':<12} {'solver':<9} {'obj':>14} {'gap':>9} {'worst':>8} {'min det':>8} "
           f"{'time s':>8} {'peak MB':>8} {'ratio':>6}", flush=True)
@@ -79,17 +81,18 @@ def main():
             wc = p.worst_violation(rc.x)
             print(f"{mesh.m:6d} {'cold':<12} {'clarabel':<9} {rc.objective:14.8g} {'':>9} {wc:8.1e} "
                   f"{p.residuals(rc.x)['min_det']:8.3f} {tc:8.2f} {mc:8.0f}", flush=True)
-        ra, ta, ma = timed(lambda: get_solver("admm").solve(p))
-        gap = (ra.objective - rc.objective) / abs(rc.objective) if rc else float("nan")
-        print(f"{mesh.m:6d} {'cold':<12} {'admm':<9} {ra.objective:14.8g} {gap:9.1e} "
-              f"{ra.info['worst_violation']:8.1e} {ra.info['min_det']:8.3f} {ta:8.2f} {ma:8.0f} "
-              f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.info['certified']} "
-              f"fallback={ra.info.get('fallback')}", flush=True)
+        for fast in args.fast:
+            ra, ta, ma = timed(lambda: get_solver(fast).solve(p))
+            gap = (ra.objective - rc.objective) / abs(rc.objective) if rc else float("nan")
+            print(f"{mesh.m:6d} {'cold':<12} {fast:<9} {ra.objective:14.8g} {gap:9.1e} "
+                  f"{ra.info['worst_violation']:8.1e} {ra.info['min_det']:8.3f} {ta:8.2f} {ma:8.0f} "
+                  f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.info['certified']} "
+                  f"fallback={ra.info.get('fallback')} active={ra.info.get('active')}", flush=True)
         if not with_cl:
             print(f"{mesh.m:6d} clarabel skipped (> --clarabel-max {args.clarabel_max}: it does not finish "
                   "a round in 10 min at this size)", flush=True)
         seqs = {}
-        for name in (["clarabel"] if with_cl else []) + ["admm"]:
+        for name in (["clarabel"] if with_cl else []) + list(args.fast):
             solver = get_solver(name)
             res, dt, mem = timed(lambda: algorithm2(tmpl.round, x0, solver, max_rounds=args.rounds, eps=0.0,
                                                     ftol=-np.inf))
@@ -103,7 +106,7 @@ def main():
                 print(f"{mesh.m:6d} {'round ' + str(h['round']):<12} {name:<9} {h['objective']:14.8g} "
                       f"{g:9.1e} {wv:8.1e} {'':>8} {h['seconds']:8.2f} {'':>8} "
                       f"{'' if name == 'clarabel' else 'certified=' + str(h.get('certified'))}", flush=True)
-            ratio = (seqs["clarabel"][1] / dt) if "clarabel" in seqs and name == "admm" else float("nan")
+            ratio = (seqs["clarabel"][1] / dt) if "clarabel" in seqs and name != "clarabel" else float("nan")
             print(f"{mesh.m:6d} {'5 rounds':<12} {name:<9} {res.objective:14.8g} {'':>9} {'':>8} "
                   f"{res.problem.residuals(res.x)['min_det']:8.3f} {dt:8.2f} {mem:8.0f} {ratio:6.1f}", flush=True)
 
