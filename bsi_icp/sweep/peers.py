@@ -17,20 +17,18 @@ import time
 
 import numpy as np
 
-from bsi_icp.errors import InputError
 from bsi_icp.sweep.methods import MethodOutput, surface_output
 from bsi_icp.sweep.surface import read_surface
 
 
-def read_landmarks(path) -> tuple[np.ndarray, np.ndarray]:
-    """Lines ``source_vertex target_vertex`` (0-based): ``(k,) int`` source and target indices."""
-    try:
-        L = np.loadtxt(path, dtype=np.int64, ndmin=2)
-    except (OSError, ValueError) as e:
-        raise InputError(f"{path}: cannot read landmarks ({e}); expected lines 'source_vertex target_vertex'") from None
-    if L.shape[1] != 2:
-        raise InputError(f"{path}: landmarks need 2 columns, found {L.shape[1]}")
-    return L[:, 0], L[:, 1]
+def read_landmarks(path, S: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Landmark pairs as trimesh wants them: source vertex indices ``(k,)`` and target positions
+    ``(k, 3)``, read by :func:`bsi_icp.registration.correspondences.load_landmarks` (both its
+    line forms, file:line errors)."""
+    from bsi_icp.registration.correspondences import load_landmarks
+
+    lm = load_landmarks(path, len(S), T)
+    return lm.source, lm.target
 
 
 def _kwargs(params: dict, keys) -> dict:
@@ -47,9 +45,9 @@ def _nricp(fn_name: str, keys, source, target, params, ground_truth, landmarks) 
     if kw.get("steps") is not None:
         kw["steps"] = [list(s) for s in kw["steps"]]
     if landmarks:
-        si, ti = read_landmarks(landmarks)
+        si, tp = read_landmarks(landmarks, S, T)
         kw["source_landmarks"] = si
-        kw["target_positions"] = T[ti]
+        kw["target_positions"] = tp
     t0 = time.perf_counter()
     D = getattr(reg, fn_name)(trimesh.Trimesh(S, F, process=False), trimesh.Trimesh(T, G, process=False), **kw)
     D = np.asarray(D, dtype=np.float64)

@@ -19,36 +19,24 @@ from pathlib import Path
 import numpy as np
 
 from bsi_icp import metrics as M
-from bsi_icp.errors import InputError, MeshError
+from bsi_icp.errors import MeshError
 
 
 def read_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Triangle mesh at ``path`` (any meshio format: .off .obj .ply .stl ...): ``V (n,3) float64, F (f,3) int64``.
+    """Triangle mesh at ``path``: ``V (n,3) float64, F (f,3) int64``, read and validated by
+    :func:`bsi_icp.mesh.io.load_surface` without repair, so the vertex order is the file's
+    (ground truth by shared connectivity relies on it)."""
+    from bsi_icp.mesh.io import load_surface
 
-    Vertex order is kept as in the file (ground truth by shared connectivity relies on it).
-    """
-    import meshio
-
-    path = Path(path)
-    try:
-        m = meshio.read(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: mesh file not found") from None
-    except Exception as e:  # meshio raises many kinds for malformed files
-        raise InputError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    tris = [c.data for c in m.cells if c.type == "triangle"]
-    if not tris:
-        raise MeshError(f"{path}: no triangles; give a triangle surface mesh")
-    V = np.asarray(m.points, dtype=np.float64)[:, :3]
-    F = np.concatenate(tris).astype(np.int64)
-    return V, F
+    surf = load_surface(path, allow_point_cloud=False, repair=False)
+    return surf.V, surf.F
 
 
 def write_surface(path: str | Path, V: np.ndarray, F: np.ndarray) -> None:
-    """Write ``V, F`` to ``path``; the format follows the suffix (same as the input's)."""
-    import meshio
+    """Write ``V, F`` to ``path`` (format from the suffix, atomic): :func:`bsi_icp.mesh.io.save_surface`."""
+    from bsi_icp.mesh.io import save_surface
 
-    meshio.write(Path(path), meshio.Mesh(np.asarray(V, float), [("triangle", np.asarray(F))]))
+    save_surface(path, np.asarray(V, float), np.asarray(F))
 
 
 def same_connectivity(a: str | Path, b: str | Path) -> bool:
