@@ -89,6 +89,8 @@ class DeformConfig(_Strict):
     eps: float = Field(1e-4, ge=0)
     eqc_k0: float = Field(50.0, ge=1)
     eqc_max_outer: int = Field(30, ge=1)
+    eqc_bisect: bool = True
+    eqc_rel_tol: float = Field(1e-3, gt=0, lt=1)
     min_scale: float = Field(1e-4, gt=0)
     aaap_weight: float = Field(0.0, ge=0)  # optional smoothness added to other energies
 
@@ -243,6 +245,7 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
             return float(np.max(metrics.tet_distortion(mesh.jacobians(U))["conformal"]))
 
         U, outer, last = eqc(at_k, mesh.V, solver, conformal, k0=cfg.eqc_k0, max_outer=cfg.eqc_max_outer,
+                             bisect=cfg.eqc_bisect, rel_tol=cfg.eqc_rel_tol,
                              max_rounds=cfg.max_rounds, eps=cfg.eps, callback=progress)
         history = [{"eqc": h} for h in outer]
         final_problem, x = (last.problem, last.x) if last is not None else (None, None)
@@ -269,10 +272,14 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
     summary["rounds"] = len(history)
     summary["seconds"] = time.perf_counter() - t0
     if cfg.energy == "eqc":  # rounds = outer τ-iterations; k = the bound of the last accepted one
-        kept = [h["eqc"] for h in history if h["eqc"]["tau"] <= 0 or h["eqc"]["outer"] == 0]
+        kept = [h["eqc"] for h in history if h["eqc"]["feasible"]]
         summary["eqc_outer"] = len(history)
         summary["inner_rounds"] = int(sum(h["eqc"]["rounds"] for h in history))
-        k_final = kept[-1]["k"] if kept else cfg.eqc_k0
+        # k: the bound of the run that produced the kept (best) map; eqc_lower: the largest k
+        # at which Algorithm 2 found no map
+        best = min(kept, key=lambda h: h["measured"]) if kept else None
+        k_final = best["k"] if best else cfg.eqc_k0
+        summary["eqc_lower"] = history[-1]["eqc"]["lo"]
     else:
         summary["inner_rounds"] = len(history)
         k_final = cfg.k

@@ -92,8 +92,12 @@ def test_eqc_lowers_max_conformal_distortion_and_ends_below_bcd():
     conformal = lambda U: float(metrics.tet_distortion(mesh.jacobians(U))["conformal"].max())
     U, hist, _ = eqc(lambda k: pb.build(mesh, "eqc", Space("eqc", k), handles), mesh.V, solver, conformal,
                      k0=50, max_rounds=6, max_outer=12)
-    ks = [h["measured"] for h in hist]
-    assert all(b <= a * (1 + 1e-6) for a, b in zip(ks, ks[1:]))
+    best = [h["hi"] for h in hist]
+    assert all(b <= a for a, b in zip(best, best[1:]))  # the kept map only gets better
+    assert all(h["measured"] < h["k"] * (1 + 1e-6) for h in hist if h["feasible"])
+    assert conformal(U) == pytest.approx(hist[-1]["hi"])
+    lo, hi = hist[-1]["lo"], hist[-1]["hi"]
+    assert lo <= hi and all(h["k"] <= lo for h in hist if not h["feasible"] and h["outer"] > 0)
     tmpl = pb.build(mesh, "arap", Space("bcd", 3.0), handles)
     res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), solver, max_rounds=6)
     assert conformal(U) <= conformal(tmpl.U(res.x)) * (1 + 1e-3)

@@ -232,4 +232,6 @@ def test_small_bar_eqc_below_bcd_and_lscm(tmp_path):
     assert conf["eqc"].max() <= (1 + 1e-3) * conf["bcd"].max()
     assert conf["eqc"].max() < 0.95 * conf["lscm"].max()
     hist = json.loads((tmp_path / "eqc" / "history.json").read_text())
-    assert hist[0]["eqc"]["k"] == 50 and [h["eqc"]["k"] for h in hist] == sorted((h["eqc"]["k"] for h in hist), reverse=True)
+    assert hist[0]["eqc"]["k"] == 50
+    best = [h["eqc"]["hi"] for h in hist]
+    assert best == sorted(best, reverse=True) and conf["eqc"].max() == pytest.approx(best[-1], rel=1e-6)

@@ -11,7 +11,8 @@ the initial guess, the bounds are relaxed by a scalar t (Γ_j + t, γ_j − t) a
 minimizes t until t < 0, which gives a strictly feasible start.
 
 eqc (eq. 15): the τ-feasibility problem at bound k, solved by Algorithm 2; k is reset to the
-measured maximal conformal distortion until it stops decreasing.
+measured maximal conformal distortion (the paper's rule) or bisected between the best measured
+maximum and the largest k where no map was found.
 """
 
 from __future__ import annotations
@@ -158,33 +159,58 @@ def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_roun
 # ------------------------------------------------------------------------------------ eqc
 def eqc(build_at_k: Callable[[float], object], U0: np.ndarray, solver,
         conformal: Callable[[np.ndarray], float], *, k0: float = 50.0, max_outer: int = 30,
-        rel_tol: float = 1e-4, max_rounds: int = 20, eps: float = 1e-4,
+        rel_tol: float = 1e-3, bisect: bool = True, max_rounds: int = 20, eps: float = 1e-4,
         callback: Callable[[dict], None] | None = None) -> tuple[np.ndarray, list, Alg2Result]:
     """Extremal quasiconformal map by the τ-feasibility loop of eq. (15).
 
     ``build_at_k(k)`` returns a problem template for the eqc space at bound k with
     ``round(R) -> StepProblem``, ``initial_x(U) -> x`` and ``U(x)``; ``conformal(U)`` is the
-    measured max_j σmax/σmin. Starts at k = k0; after each Algorithm 2 run that ends with
-    τ ≤ 0 sets k to the measured maximum, until it decreases by less than ``rel_tol``
-    relative. Returns (U, history of {k, tau, measured, rounds}, last Algorithm 2 result).
+    measured max_j σmax/σmin. Each outer iteration runs Algorithm 2 on (15) at bound k from the
+    best map found so far. An end with τ ≤ 0 is a map whose measured maximum ``hi`` is < k
+    (feasible); an end with τ > 0 means none was found at k, so k becomes the lower bracket
+    ``lo`` (start 1, the least conformal distortion there is).
+
+    Paper rule (``bisect=False``): k ← the measured maximum, until it decreases by less than
+    ``rel_tol`` relative. Bisection (default): the distortion is quasi-convex, and the paper's
+    rule can crawl, because at τ < 0 the slack is absolute and (15) also lowers τ by inflating
+    tets, which leaves their ratio unchanged; so k ← (lo + hi)/2, stopping when
+    hi − lo ≤ ``rel_tol``·hi. Every step halves the bracket at least (a feasible end has
+    measured < k). ``lo`` is where Algorithm 2, a local method, found no map, not a proof.
+    Returns (U of the best map, history of {outer, k, tau, measured, feasible, lo, hi, rounds},
+    its Algorithm 2 result).
     """
     k = float(k0)
     U = np.asarray(U0, dtype=float)
     hist, last = [], None
+    lo, hi = 1.0, np.inf
     for outer in range(max_outer):
         tmpl = build_at_k(k)
         res = algorithm2(tmpl.round, tmpl.initial_x(U), solver, max_rounds=max_rounds, eps=eps)
         tau = float(res.x[res.problem.names["tau"]][0])
         Uk = tmpl.U(res.x)
         measured = conformal(Uk)
-        hist.append({"outer": outer, "k": k, "tau": tau, "measured": measured,
-                     "rounds": len(res.history)})
+        feasible = tau <= 0
+        improved = feasible and measured < hi * (1 - rel_tol)
+        if not feasible and np.isfinite(hi):
+            lo = max(lo, k)
+        if measured < hi and (feasible or np.isfinite(hi)) or last is None:
+            # keep the map of least measured distortion (an end with τ > 0 may still beat hi)
+            U, last = Uk, res
+            if feasible or np.isfinite(hi):
+                hi = min(hi, measured)
+        hist.append({"outer": outer, "k": k, "tau": tau, "measured": measured, "feasible": feasible,
+                     "lo": lo, "hi": float(hi), "rounds": len(res.history)})
         if callback is not None:
             callback(hist[-1])
-        if tau > 0 and outer > 0:  # cannot happen from a feasible start; keep the last good map
-            break
-        U, last = Uk, res
-        if measured >= k * (1 - rel_tol):
-            break
-        k = measured
+        if not np.isfinite(hi):
+            k = max(measured, k) if not feasible else measured
+            continue
+        if not bisect:  # the paper's rule
+            if not improved:
+                break
+            k = hi
+        else:
+            if hi - lo <= rel_tol * hi:
+                break
+            k = 0.5 * (lo + hi)
     return U, hist, last

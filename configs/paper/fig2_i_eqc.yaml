@@ -13,4 +13,4 @@ max_rounds: 6
 eps: 1.0e-3
 energy: eqc
 eqc_k0: 50
-eqc_max_outer: 10
+eqc_max_outer: 16

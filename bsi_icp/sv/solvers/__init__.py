@@ -1,6 +1,8 @@
 """Backends for :class:`~bsi_icp.sv.step.StepProblem`: each has ``solve(problem, warm=None)``.
 
-``active``    exact: clarabel on a working set of blocks, grown until every block holds
+``active``    exact: the structured interior point (``ipm``) on a working set of blocks, grown
+              until every block holds (``active:clarabel`` for clarabel inside)
+``ipm``       exact structured primal-dual interior point (reduced N×N Newton system)
 ``clarabel``  exact interior point, assembled directly (default exact backend)
 ``cvxpy``     exact, through cvxpy with any installed conic solver (``cvxpy:SCS``, ``cvxpy:MOSEK``)
 ``admm``      structured first-order solver with certified output (fast default)
@@ -11,7 +13,7 @@ from __future__ import annotations
 
 from ...errors import ConfigError
 
-BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct")
+BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct", "ipm")
 
 
 def get_solver(name: str = "clarabel", **options):
@@ -32,7 +34,11 @@ def get_solver(name: str = "clarabel", **options):
     if base == "active":
         from .active import ActiveSetSolver
 
-        return ActiveSetSolver(inner=sub or "clarabel", **options)
+        return ActiveSetSolver(inner=sub or "ipm", **options)
+    if base == "ipm":
+        from .ipm import IPMSolver
+
+        return IPMSolver(**options)
     if base == "direct":
         from .direct import DirectSolver
 

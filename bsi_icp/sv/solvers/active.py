@@ -3,8 +3,9 @@
 In a bsi-ICP round most tets are strictly inside their bounds: dropping their LMIs does not
 change the minimizer. The solver therefore
 
-1. solves the relaxation that keeps the LMIs of a working set S of blocks (an exact conic solve,
-   clarabel, on |S| blocks instead of m; with S empty an equality-constrained QP);
+1. solves the relaxation that keeps the LMIs of a working set S of blocks (an exact conic solve
+   on |S| blocks instead of m, by the structured interior point of :mod:`.ipm`, clarabel where
+   that fails; with S empty an equality-constrained QP);
 2. re-fits the extra unknowns e (the bsi scale s, per-tet γ_j) with the map U fixed: for fixed
    A_j the bounds σmax(A_j) ≤ Γ_j(x) and λmin(sym R_jᵀA_j) ≥ γ_j(x) are *linear* in e, so this
    is a small LP/QP over all m blocks;
@@ -15,7 +16,8 @@ When step 3 finds no violator the point is feasible for the full problem. It is 
 when the objective does not involve the re-fitted extras (bsi, bcd), its value equals that of
 the relaxation, which is a lower bound of the full problem. When it does (lscm's Γ_j, γ_j,
 eqc's τ), the loop keeps adding blocks until the relaxation itself is feasible, which again
-makes it optimal. The working set is returned in ``info['warm']`` and seeds the next round.
+makes it optimal. The blocks within ``seed_slack`` (relative) of their bound at the solution
+are returned in ``info['warm']`` and seed the next round's working set.
 
 The returned point is certified from x (``problem.residuals``); bounds are tightened by a
 relative ``margin`` in the sub-solves so that the inner solver's tolerance cannot leave a
@@ -68,13 +70,18 @@ class ActiveSetSolver:
 
     name = "active"
 
-    def __init__(self, inner: str = "clarabel", margin: float = 1e-7, near: float = 1e-3,
-                 cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, **inner_options):
+    def __init__(self, inner: str = "ipm", margin: float = 1e-7, near: float = 1e-3,
+                 cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, seed_slack: float = 1e-2,
+                 **inner_options):
         from . import get_solver
 
         self.inner = get_solver(inner, **inner_options)
+        # the structured interior point cannot take general equalities and may stall on a
+        # degenerate round: clarabel then solves that relaxation (counted in info['fallbacks'])
+        self.exact = get_solver("clarabel") if inner != "clarabel" else None
+        self.fallbacks = 0
         self.margin, self.near, self.cert_tol = margin, near, cert_tol
-        self.max_outer, self.grow = max_outer, grow
+        self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
 
     # ------------------------------------------------------------------ pieces
     def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
@@ -151,13 +158,28 @@ class ActiveSetSolver:
             return False
         return True
 
+    def _inner_solve(self, p: StepProblem, warm):
+        from ...errors import SolverError
+
+        try:
+            return self.inner.solve(p, warm=warm)
+        except SolverError:
+            if self.exact is None:
+                raise
+            self.fallbacks += 1
+            return self.exact.solve(p, warm=warm)
+
     # -------------------------------------------------------------------- solve
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         t0 = time.perf_counter()
         m = problem.m
         keep = np.zeros(m, dtype=bool)
-        if isinstance(warm, dict) and warm.get("m") == m and "active" in warm:
-            keep |= warm["active"]
+        # seed: the blocks that were close to their bound at the previous solution (in its own
+        # problem), and those close to it at the warm x in this one. Not the previous working
+        # set: it only grows, and once the bounds loosen (k rises between ICP iterations) most
+        # of it is slack; a solve on |S| blocks costs about |S|/m of a full one.
+        if isinstance(warm, dict) and warm.get("m") == m:
+            keep |= warm.get("tight", warm.get("active", keep))
         if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
             up, lo = block_slack(problem, warm["x"])
             keep |= (up < self.near) | (lo < self.near)
@@ -171,8 +193,8 @@ class ActiveSetSolver:
 
                 x = qp_minimizer(problem)  # no block kept: an equality-constrained QP in U
             else:
-                res = self.inner.solve(self._relaxation(problem, keep),
-                                       warm={"x": x_prev} if x_prev is not None else None)
+                res = self._inner_solve(self._relaxation(problem, keep),
+                                        {"x": x_prev} if x_prev is not None else None)
                 iters += res.iterations
                 x = res.x
             solves += 1
@@ -206,16 +228,20 @@ class ActiveSetSolver:
         certified = worst <= self.cert_tol and r["min_det"] > 0
         if not certified:
             # the relaxation with every block is the full problem: solve it as is
-            res = self.inner.solve(problem)
+            res = self._inner_solve(problem, None)
             solves += 1
             x = res.x
             r = problem.residuals(x)
             worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
             certified = worst <= 1e-7 and r["min_det"] > 0
             keep[:] = True
+        up, lo = block_slack(problem, x)
+        tight = (up < self.seed_slack) | (lo < self.seed_slack)
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=iters,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": bool(certified),
                                 "active": int(keep.sum()), "blocks": int(m), "solves": solves,
-                                "warm": {"m": m, "active": keep.copy(), "x": x.copy()}})
+                                "fallbacks": self.fallbacks,
+                                "tight": int(tight.sum()),
+                                "warm": {"m": m, "active": keep.copy(), "tight": tight, "x": x.copy()}})

@@ -1,0 +1,418 @@
+"""A primal-dual interior point method built for the StepProblem: many tiny LMIs, one sparse x.
+
+The step problem (paper eq. 12) in conic form, relative to a reference point x_ref (x = x_ref + d),
+
+    minimize ½dᵀPd + q'ᵀd   s.t.   s_i = M_i(d) ⪰ 0  (one 6×6 upper and one 3×3 lower LMI per
+                                   bounded tet),  s_ℓ = bin − Ain x ≥ 0,  fixed unknowns d_F,
+
+with M_i(d) = Σ_a C_ia (Z_i d + z0_i)_a the block's matrix (``sets.upper_lmi_coefficients`` and
+``sets.lower_lmi_coefficients``; z_i = [vec A_i; bound_i] as in the clarabel backend).
+
+Generic interior point solvers (Clarabel) factor the full KKT system, whose cone part has one
+dense 21×21 (6×6 LMI) and one 6×6 (3×3 LMI) block per tet: 27 rows per tet plus their coupling,
+about 80 000 rows for a 3 000-tet cage. Here the cone variables are eliminated first, as in
+Vandenberghe's CVXOPT ``coneqp``: with the Nesterov-Todd scaling W_i of each block, the Newton
+system reduces to one N×N matrix
+
+    K = P + Σ_i Z_iᵀ H_i Z_i + Ainᵀ diag(y/s) Ain,      (H_i)_ab = tr(C_a W_i⁻¹ C_b W_i⁻¹),
+
+whose sparsity is that of the cage's vertex adjacency (a 10×10 H_i per block, computed for all
+blocks at once with batched numpy), factored once per iteration with a sparse LU in symmetric
+mode and used twice (Mehrotra predictor and corrector).
+
+NT scaling per block (CVXOPT, §4.2 of "The CVXOPT linear and quadratic cone program solvers"):
+with Cholesky factors S = L_s L_sᵀ, Y = L_y L_yᵀ and the SVD L_yᵀ L_s = U Λ Vᵀ,
+R = L_s V Λ^{-1/2} gives Rᵀ Y R = R⁻¹ S R⁻ᵀ = Λ, W(u) = Rᵀ u R and W_nt = R Rᵀ.
+
+The iterates stay in the interior of the cones (step to 99 % of the boundary); the method
+stops when the relative primal residual, dual residual and gap are all ≤ ``tol``. Selection
+equalities (hard handles) are eliminated; a problem with general equalities raises SolverError
+so that the caller can use clarabel.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from ...errors import SolverError
+from .. import sets
+from ..step import StepProblem, StepResult
+from .clarabel import _stacked, reference_point
+
+
+class _Group:
+    """The LMI blocks of one kind: C (k, p, p, nz) coefficients (``shared``: one (p, p, nz)
+    tensor for all blocks), Z (k·nz, N), z0 (k, nz); each block's rows of Z are written as
+    ``E (k, nz, nl) @ x[cols (k, nl)]`` (its nl local unknowns) for the compiled assembly."""
+
+    def __init__(self, C: np.ndarray, shared: bool, Z: sp.csr_matrix, z0: np.ndarray):
+        self.C, self.shared = np.ascontiguousarray(C), shared
+        self.p, self.nz = C.shape[-3], C.shape[-1]
+        self.Z = sp.csr_matrix(Z)
+        self.Z.sort_indices()
+        self.k = self.Z.shape[0] // self.nz
+        self.ZT = sp.csr_matrix(self.Z.T)
+        self.z0 = z0.reshape(self.k, self.nz)
+        self._local()
+        self._sparse_C()
+
+    def _sparse_C(self):
+        """Nonzero lists of the coefficient matrices C_a for the compiled Schur kernel."""
+        Cb = self.C[None] if self.shared else self.C
+        pattern = np.any(Cb != 0, axis=0)  # (p, p, nz)
+        t = int(pattern.sum(axis=(0, 1)).max())
+        rows = -np.ones((self.nz, t), dtype=np.int64)
+        cols = -np.ones((self.nz, t), dtype=np.int64)
+        vals = np.zeros((Cb.shape[0], self.nz, t))
+        for a in range(self.nz):  # nz ≤ 10 coordinates, not a loop over blocks
+            r, c = np.nonzero(pattern[:, :, a])
+            rows[a, :len(r)], cols[a, :len(r)] = r, c
+            vals[:, a, :len(r)] = Cb[:, r, c, a]
+        self.c_rows, self.c_cols, self.c_vals = rows, cols, vals
+
+    def _local(self):
+        k, nz = self.k, self.nz
+        Z = self.Z.tocoo()
+        blk = Z.row // nz
+        # local column lists per block (unique, padded with the block's first column)
+        key = blk.astype(np.int64) * (Z.shape[1] + 1) + Z.col
+        uk = np.unique(key)
+        ub, uc = uk // (Z.shape[1] + 1), uk % (Z.shape[1] + 1)
+        counts = np.bincount(ub, minlength=k)
+        nl = int(counts.max()) if k else 0
+        start = np.r_[0, np.cumsum(counts)[:-1]]
+        slot = np.arange(len(uk)) - start[ub]
+        cols = np.empty((k, nl), dtype=np.int64)
+        cols[:] = uc[start][:, None] if k else 0
+        cols[ub, slot] = uc
+        E = np.zeros((k, nz, nl))
+        pos = np.searchsorted(uk, key)
+        E[blk, Z.row % nz, slot[pos]] = Z.data
+        self.cols, self.E, self.nl = cols, E, nl
+
+    def matrices(self, zvals: np.ndarray) -> np.ndarray:
+        """Σ_a C_a z_a for ``zvals (k, nz)`` → (k, p, p)."""
+        if self.shared:
+            return np.einsum("ija,ka->kij", self.C, zvals, optimize=True)
+        return np.einsum("kija,ka->kij", self.C, zvals, optimize=True)
+
+    def M(self, d: np.ndarray, affine: bool = True) -> np.ndarray:
+        z = (self.Z @ d).reshape(self.k, self.nz)
+        return self.matrices(z + self.z0 if affine else z)
+
+    def adjoint(self, U: np.ndarray) -> np.ndarray:
+        """Zᵀ [tr(C_a U_i)]_ia: the x-space image of block matrices ``U (k, p, p)``."""
+        if self.shared:
+            t = np.einsum("ija,kij->ka", self.C, U, optimize=True)
+        else:
+            t = np.einsum("kija,kij->ka", self.C, U, optimize=True)
+        return self.ZT @ t.ravel()
+
+    def local_schur(self, G: np.ndarray) -> np.ndarray:
+        """Eᵀ H E per block (k, nl, nl), (H_i)_ab = tr(C_a G_i C_b G_i), G = W_nt⁻¹."""
+        from . import ipm_kernels as kern
+
+        H = kern.schur_blocks(self.c_rows, self.c_cols, self.c_vals, self.shared, G)
+        return np.einsum("kai,kab,kbj->kij", self.E, H, self.E, optimize=True)
+
+
+class _Assembler:
+    """K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain on a pattern fixed once (CSC data by bincount)."""
+
+    def __init__(self, P: sp.csr_matrix, groups: list, Ain: sp.csr_matrix | None, N: int):
+        rows, cols = [P.tocoo().row, ], [P.tocoo().col, ]
+        for g in groups:
+            r = np.repeat(g.cols, g.nl, axis=1).ravel()
+            c = np.tile(g.cols, (1, g.nl)).ravel()
+            rows.append(r), cols.append(c)
+        if Ain is not None:
+            AtA = (Ain.T @ Ain).tocoo()
+            rows.append(AtA.row), cols.append(AtA.col)
+        rows.append(np.arange(N)), cols.append(np.arange(N))  # the diagonal (regularization)
+        keys = [np.asarray(c, np.int64) * N + np.asarray(r, np.int64) for r, c in zip(rows, cols)]
+        uk = np.unique(np.concatenate(keys))
+        self.N, self.nnz = N, len(uk)
+        colidx, rowidx = uk // N, uk % N
+        self.indices = rowidx.astype(np.int32)
+        self.indptr = np.r_[0, np.cumsum(np.bincount(colidx, minlength=N))].astype(np.int32)
+        Pc = P.tocoo()
+        self.P_pos = np.searchsorted(uk, Pc.col.astype(np.int64) * N + Pc.row)
+        self.P_val = Pc.data
+        self.g_pos = [np.searchsorted(uk, k_) for k_ in keys[1:1 + len(groups)]]
+        self.Ain = Ain
+        if Ain is not None:
+            self.AtA_pos = np.searchsorted(uk, keys[1 + len(groups)])
+        self.diag_pos = np.searchsorted(uk, np.arange(N, dtype=np.int64) * (N + 1))
+
+    def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
+        data = np.bincount(self.P_pos, self.P_val, minlength=self.nnz).astype(float, copy=False)
+        for pos, L in zip(self.g_pos, locals_):
+            data += np.bincount(pos, L.ravel(), minlength=self.nnz)
+        if self.Ain is not None and Din is not None:
+            AtA = (self.Ain.T @ sp.diags(Din) @ self.Ain).tocoo()
+            key = AtA.col.astype(np.int64) * self.N + AtA.row
+            data += np.bincount(np.searchsorted(self._keys_all(), key), AtA.data, minlength=self.nnz)
+        data[self.diag_pos] += reg
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.N, self.N))
+
+    def _keys_all(self):
+        if not hasattr(self, "_uk"):
+            colidx = np.repeat(np.arange(self.N), np.diff(self.indptr))
+            self._uk = colidx.astype(np.int64) * self.N + self.indices
+        return self._uk
+
+
+def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Group]:
+    out = []
+    d = problem.d
+    if problem.upper is not None and len(problem.upper.idx):
+        b = problem.upper
+        k = len(b.idx)
+        Z, z0 = _stacked(problem, b)
+        z0 = (z0 + Z @ x_ref).reshape(k, d * d + 1)
+        C = sets.upper_lmi_coefficients(d)
+        if margin:  # Γ → (1 − margin) Γ
+            Z = sp.csr_matrix(Z)
+            scale = np.ones(d * d + 1)
+            scale[-1] = 1.0 - margin
+            Z = sp.diags(np.tile(scale, k)) @ Z
+            z0 = z0 * scale
+        out.append(_Group(C, True, Z, z0))
+    if problem.lower is not None and len(problem.lower.idx):
+        b = problem.lower
+        k = len(b.idx)
+        Z, z0 = _stacked(problem, b)
+        z0 = (z0 + Z @ x_ref).reshape(k, d * d + 1)
+        C = sets.lower_lmi_coefficients(problem.rotations()[b.idx])
+        if margin:  # γ → (1 + margin) γ
+            scale = np.ones(d * d + 1)
+            scale[-1] = 1.0 + margin
+            Z = sp.diags(np.tile(scale, k)) @ sp.csr_matrix(Z)
+            z0 = z0 * scale
+        out.append(_Group(np.ascontiguousarray(C), False, Z, z0))
+    return out
+
+
+def _nt_scaling(S: np.ndarray, Y: np.ndarray):
+    """Batched NT scaling of PD blocks: (Rinv, lam, G) with Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam),
+    G = Rinvᵀ Rinv = W_nt⁻¹ (compiled, :mod:`.ipm_kernels`)."""
+    from . import ipm_kernels as kern
+
+    Rinv, lam, ok = kern.nt_scaling(np.ascontiguousarray(S), np.ascontiguousarray(Y))
+    if not ok.all():
+        raise np.linalg.LinAlgError("NT scaling: a block left the cone interior")
+    return Rinv, lam, kern.gram(Rinv)
+
+
+def _max_step(lam: np.ndarray, D: np.ndarray) -> float:
+    """Largest α ≤ 1 with diag(lam) + α D ⪰ 0 for every block (D symmetric, (k, p, p))."""
+    from . import ipm_kernels as kern
+
+    if D.shape[0] == 0:
+        return 1.0
+    emin = kern.min_scaled_eig(lam, np.ascontiguousarray(D))
+    return 1.0 if emin >= -1.0 else -1.0 / emin
+
+
+def _sym(A):
+    return 0.5 * (A + A.transpose(0, 2, 1))
+
+
+class IPMSolver:
+    """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
+
+    ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
+    the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
+    bounds so that the residual left at ``tol`` cannot put a block outside its bound.
+    """
+
+    name = "ipm"
+
+    def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
+                 step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0):
+        self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
+        self.dual_scale = dual_scale
+
+    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+        # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
+        # only contend for the same cores (measured 1.6 s against 2.0-3.5 s on a 3k-tet round).
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._solve(problem, warm)
+
+    def _solve(self, problem: StepProblem, warm=None) -> StepResult:
+        t0 = time.perf_counter()
+        N = problem.N
+        x_ref = reference_point(problem, warm)
+        if x_ref is None:
+            x_ref = np.zeros(N)
+        # ---- equalities: only selections (hard handles) are eliminated
+        fixed = np.zeros(N, dtype=bool)
+        d = np.zeros(N)
+        if problem.Aeq is not None and problem.Aeq.shape[0]:
+            A = sp.csr_matrix(problem.Aeq)
+            A.eliminate_zeros()
+            if np.any(np.diff(A.indptr) != 1):
+                raise SolverError("ipm: general equality constraints are not supported; use clarabel")
+            cols = A.indices
+            fixed[cols] = True
+            d[cols] = np.asarray(problem.beq, dtype=float) / A.data - x_ref[cols]
+        free = np.flatnonzero(~fixed)
+        # ---- objective, relative to x_ref and scaled to order one
+        P = sp.csr_matrix(problem.P)
+        q = np.asarray(problem.q, dtype=float) + P @ x_ref
+        mag = max(np.abs(P.data).max() if P.nnz else 0.0, np.abs(q).max() if N else 0.0, 1e-300)
+        P, q = P / mag, q / mag
+        groups = _groups(problem, x_ref, self.margin)
+        Ain = sp.csr_matrix(problem.Ain) if problem.Ain is not None and problem.Ain.shape[0] else None
+        hin = (np.asarray(problem.bin, dtype=float) - Ain @ x_ref) if Ain is not None else np.zeros(0)
+        deg = sum(g.k * g.p for g in groups) + len(hin)
+        if deg == 0:
+            raise SolverError("ipm: the problem has no cone constraint; use the direct backend")
+        # ---- start: slacks at the reference point pushed into the interior, duals = identity
+        S = [g.M(d) for g in groups]
+        S = [s + np.maximum(0.0, 1e-2 - np.linalg.eigvalsh(s)[:, 0])[:, None, None] * np.eye(g.p)
+             for s, g in zip(S, groups)]
+        # duals on the central path of the start, Y = μ0 S⁻¹ (so S Y = μ0 I in every block), with
+        # μ0 balancing the dual residual against the objective: a bound variable shared by
+        # every block (the bsi scale) sees the sum of all of them
+        Y = [np.linalg.inv(s) for s in S]
+        s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
+        y_in = 1.0 / s_in
+        adj = np.zeros(N)
+        for g, y in zip(groups, Y):
+            adj -= g.adjoint(y)
+        if Ain is not None:
+            adj += Ain.T @ y_in
+        mu0 = self.dual_scale * max(1.0, np.abs(q[free]).max(initial=0.0)) / max(np.abs(adj[free]).max(initial=0.0), 1e-300)
+        mu0 = float(np.clip(mu0, 1e-10, 1e2))
+        Y = [mu0 * y for y in Y]
+        y_in = mu0 * y_in
+        hscale = max(1.0, max((np.abs(g.z0).max() for g in groups), default=0.0),
+                     np.abs(hin).max(initial=0.0))
+        qscale = max(1.0, np.abs(q[free]).max(initial=0.0))
+        reg = 1e-13 * max(1.0, np.abs(P.diagonal()).max(initial=0.0))
+        status, it, history = "max_iter", 0, []
+        lu = None
+        from . import ipm_kernels as kern
+
+        asm = _Assembler(P, groups, Ain, N)
+        all_free = len(free) == N
+        for it in range(1, self.max_iter + 1):
+            # residuals: r_x = P d + q + Gᵀy (G = −M_lin on blocks, Ain on rows), r_z = G d + s − h
+            rx = P @ d + q
+            for g, y in zip(groups, Y):
+                rx -= g.adjoint(y)
+            if Ain is not None:
+                rx += Ain.T @ y_in
+            rz = [s - g.M(d) for g, s in zip(groups, S)]
+            rz_in = (Ain @ d + s_in - hin) if Ain is not None else np.zeros(0)
+            gap = sum(float(np.einsum("kij,kij->", s, y)) for s, y in zip(S, Y)) + float(s_in @ y_in)
+            mu = gap / deg
+            pobj = 0.5 * d @ (P @ d) + q @ d
+            pres = max([np.abs(r).max() for r in rz] + [np.abs(rz_in).max(initial=0.0)]) / hscale
+            dres = np.abs(rx[free]).max(initial=0.0) / qscale
+            rgap = gap / max(1.0, abs(pobj))
+            history.append((pres, dres, rgap))
+            if self.verbose:
+                print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e}")
+            if pres <= self.tol and dres <= self.tol and rgap <= self.tol:
+                status = "solved"
+                break
+            # scaling and the reduced matrix
+            try:
+                scal = [_nt_scaling(s, y) for s, y in zip(S, Y)]
+            except np.linalg.LinAlgError:
+                status = "numerical"
+                break
+            Kfull = asm.matrix([g.local_schur(G) for g, (Rinv, lam, G) in zip(groups, scal)],
+                               (y_in / s_in) if Ain is not None else None, reg)
+            Kf = Kfull if all_free else sp.csc_matrix(Kfull[free][:, free])
+            try:
+                lu = sla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                              options={"SymmetricMode": True})
+            except RuntimeError:
+                status = "numerical"
+                break
+            lam_in = np.sqrt(s_in * y_in)
+            dsc = np.sqrt(s_in / y_in) if len(s_in) else s_in  # W = diag(dsc)
+
+            def direction(ds_blocks, ds_in):
+                """Newton step for complementarity targets ds (scaled space)."""
+                rhs = -rx.copy()
+                X = []
+                for g, (Rinv, lam, G), ds, r in zip(groups, scal, ds_blocks, rz):
+                    Xb = 2.0 * ds / (lam[:, :, None] + lam[:, None, :])           # λ ⋄ ds
+                    t1 = kern.congruence(Rinv, Xb, True)                          # W⁻¹(λ⋄ds)
+                    t2 = kern.congruence(G, np.ascontiguousarray(r), True)        # (WᵀW)⁻¹ r_z
+                    rhs += g.adjoint(t1 + t2)
+                    X.append(Xb)
+                if Ain is not None:
+                    Xin = ds_in / lam_in
+                    rhs -= Ain.T @ (Xin / dsc + rz_in / dsc ** 2)
+                dd = np.zeros(N)
+                dd[free] = lu.solve(rhs[free])
+                dS, dY, dSt, dYt = [], [], [], []
+                for g, (Rinv, lam, G), Xb, r in zip(groups, scal, X, rz):
+                    dSb = _sym(-r + g.M(dd, affine=False))
+                    st = _sym(kern.congruence(Rinv, dSb, False))                  # W⁻ᵀΔs
+                    zt = Xb - st                                                  # WΔz
+                    dYb = _sym(kern.congruence(Rinv, np.ascontiguousarray(zt), True))  # W⁻¹(·)
+                    dS.append(dSb), dY.append(dYb), dSt.append(st), dYt.append(zt)
+                if Ain is not None:
+                    dsi = -rz_in - Ain @ dd
+                    sti = dsi / dsc
+                    zti = Xin - sti
+                    dyi = zti / dsc
+                else:
+                    dsi = sti = zti = dyi = np.zeros(0)
+                return dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti
+
+            def max_alpha(dSt, dYt, sti, zti):
+                a = 1.0
+                for (Rinv, lam, G), st, zt in zip(scal, dSt, dYt):
+                    a = min(a, _max_step(lam, st), _max_step(lam, zt))
+                if len(lam_in):
+                    for v in (sti, zti):
+                        neg = v < 0
+                        if neg.any():
+                            a = min(a, float(np.min(-lam_in[neg] / v[neg])))
+                return a
+
+            # predictor
+            ds_aff = [-(lam ** 2)[:, :, None] * np.eye(g.p) for g, (Rinv, lam, G) in zip(groups, scal)]
+            ds_aff_in = -lam_in ** 2
+            aff = direction(ds_aff, ds_aff_in)
+            a_aff = max_alpha(aff[3], aff[4], aff[7], aff[8])
+            sigma = float(np.clip((1.0 - a_aff) ** 3, 0.0, 1.0))
+            # corrector: −λ∘λ − (W⁻ᵀΔs_a)∘(WΔz_a) + σμe
+            ds_c = []
+            for g, (Rinv, lam, G), st, zt in zip(groups, scal, aff[3], aff[4]):
+                prod = 0.5 * (np.einsum("kij,kjl->kil", st, zt) + np.einsum("kij,kjl->kil", zt, st))
+                ds_c.append(-(lam ** 2)[:, :, None] * np.eye(g.p) - prod + sigma * mu * np.eye(g.p))
+            ds_c_in = -lam_in ** 2 - aff[7] * aff[8] + sigma * mu
+            dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti = direction(ds_c, ds_c_in)
+            alpha = min(1.0, self.step * max_alpha(dSt, dYt, sti, zti))
+            d = d + alpha * dd
+            S = [_sym(s + alpha * ds) for s, ds in zip(S, dS)]
+            Y = [_sym(y + alpha * dy) for y, dy in zip(Y, dY)]
+            if Ain is not None:
+                s_in = s_in + alpha * dsi
+                y_in = y_in + alpha * dyi
+        x = x_ref + d
+        t1 = time.perf_counter()
+        if status != "solved":
+            last = history[-1] if history else (np.inf,) * 3
+            raise SolverError(f"ipm did not solve the step problem: {status} after {it} iterations "
+                              f"(primal {last[0]:.1e}, dual {last[1]:.1e}, gap {last[2]:.1e}; "
+                              f"{problem.m} blocks, {N} unknowns); use clarabel")
+        worst = problem.worst_violation(x)
+        return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+                          build_s=0.0, solve_s=t1 - t0, iterations=it,
+                          info={"worst_violation": worst, "warm": {"x": x.copy()},
+                                "residuals": history[-1]})

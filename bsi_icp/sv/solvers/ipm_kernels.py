@@ -1,0 +1,243 @@
+"""Compiled per-block kernels of the structured interior point method (:mod:`.ipm`).
+
+Each function loops over blocks in parallel (numba ``prange``), on small dense p×p matrices
+(p = 6 for the upper LMI, 3 for the lower), with one LAPACK call per block where one is needed
+and no Python per block. Shapes: k blocks, p×p matrices, nz local coordinates of a block.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def _chol(A, L):
+    """Lower Cholesky factor of the small SPD ``A`` into ``L``; False if A is not PD."""
+    p = A.shape[0]
+    for j in range(p):
+        s = A[j, j]
+        for t in range(j):
+            s -= L[j, t] * L[j, t]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, p):
+            s = A[i, j]
+            for t in range(j):
+                s -= L[i, t] * L[j, t]
+            L[i, j] = s / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True, inline="always")
+def _tri_inv(L, Li):
+    """Inverse of the lower-triangular ``L`` into ``Li``."""
+    p = L.shape[0]
+    for j in range(p):
+        for i in range(p):
+            Li[i, j] = 0.0
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, p):
+            s = 0.0
+            for t in range(j, i):
+                s -= L[i, t] * Li[t, j]
+            Li[i, j] = s / L[i, i]
+
+
+@njit(cache=True, inline="always")
+def _jacobi(A, V, w, sweeps=30):
+    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi:
+    eigenvalues into ``w``, eigenvectors into the columns of ``V``. No LAPACK, no allocation."""
+    p = A.shape[0]
+    for i in range(p):
+        for j in range(p):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(sweeps):
+        off = 0.0
+        diag = 0.0
+        for i in range(p):
+            diag += A[i, i] * A[i, i]
+            for j in range(i + 1, p):
+                off += A[i, j] * A[i, j]
+        if off <= 1e-30 * diag or off == 0.0:
+            break
+        for i in range(p - 1):
+            for j in range(i + 1, p):
+                aij = A[i, j]
+                if aij == 0.0:
+                    continue
+                theta = (A[j, j] - A[i, i]) / (2.0 * aij)
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * c
+                for r in range(p):
+                    ari, arj = A[r, i], A[r, j]
+                    A[r, i] = c * ari - sn * arj
+                    A[r, j] = sn * ari + c * arj
+                for r in range(p):
+                    air, ajr = A[i, r], A[j, r]
+                    A[i, r] = c * air - sn * ajr
+                    A[j, r] = sn * air + c * ajr
+                for r in range(p):
+                    vri, vrj = V[r, i], V[r, j]
+                    V[r, i] = c * vri - sn * vrj
+                    V[r, j] = sn * vri + c * vrj
+    for i in range(p):
+        w[i] = A[i, i]
+
+
+@njit(parallel=True, cache=True)
+def nt_scaling(S, Y):
+    """NT scaling of PD blocks ``S, Y (k, p, p)``: (Rinv (k, p, p), lam (k, p), ok (k,)) with
+    Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam), R = L_s V Λ^{-1/2} from the SVD L_yᵀ L_s = U Λ Vᵀ
+    (CVXOPT's construction). ok[i] is False where S_i or Y_i is not PD."""
+    k, p, _ = S.shape
+    Rinv = np.zeros((k, p, p))
+    lam = np.ones((k, p))
+    ok = np.ones(k, dtype=np.bool_)
+    for i in prange(k):
+        Ls = np.zeros((p, p))
+        Ly = np.zeros((p, p))
+        if not (_chol(S[i], Ls) and _chol(Y[i], Ly)):
+            ok[i] = False
+            continue
+        M = np.zeros((p, p))
+        for a in range(p):
+            for b in range(p):
+                acc = 0.0
+                for t in range(max(a, b), p):
+                    acc += Ly[t, a] * Ls[t, b]
+                M[a, b] = acc
+        # M = U Λ Vᵀ: V and Λ² from the eigen-decomposition of MᵀM (on the central path Λ
+        # is well conditioned, Λ² ≈ μ I, so squaring loses nothing that matters here)
+        MtM = np.zeros((p, p))
+        for a in range(p):
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += M[t, a] * M[t, b]
+                MtM[a, b] = acc
+        V = np.zeros((p, p))
+        w2 = np.zeros(p)
+        _jacobi(MtM, V, w2)
+        bad = False
+        for a in range(p):
+            if not w2[a] > 0.0:
+                bad = True
+        if bad:
+            ok[i] = False
+            continue
+        Vt = V.T
+        sv = np.sqrt(w2)
+        Li = np.zeros((p, p))
+        _tri_inv(Ls, Li)
+        for a in range(p):
+            r = np.sqrt(sv[a])
+            lam[i, a] = sv[a]
+            for b in range(p):
+                acc = 0.0
+                for t in range(b, p):
+                    acc += Vt[a, t] * Li[t, b]
+                Rinv[i, a, b] = r * acc
+    return Rinv, lam, ok
+
+
+@njit(parallel=True, cache=True)
+def gram(Rinv):
+    """G = Rinvᵀ Rinv per block (the inverse NT scaling matrix W_nt⁻¹)."""
+    k, p, _ = Rinv.shape
+    G = np.empty((k, p, p))
+    for i in prange(k):
+        for a in range(p):
+            for b in range(a, p):
+                acc = 0.0
+                for t in range(p):
+                    acc += Rinv[i, t, a] * Rinv[i, t, b]
+                G[i, a, b] = acc
+                G[i, b, a] = acc
+    return G
+
+
+@njit(parallel=True, cache=True)
+def schur_blocks(rows, cols, vals, shared, G):
+    """H (k, nz, nz) with H_ab = tr(C_a G C_b G) = Σ C_a[i,j] C_b[u,v] G[j,u] G[v,i].
+
+    C_a is given by its nonzeros: ``rows, cols (nz, t)`` (−1 pads) and ``vals (1 or k, nz, t)``.
+    """
+    k, p, _ = G.shape
+    nz, t = rows.shape
+    H = np.empty((k, nz, nz))
+    stride = 0 if shared else 1
+    for i in prange(k):
+        ci = i * stride
+        for a in range(nz):
+            for b in range(a, nz):
+                s = 0.0
+                for e in range(t):
+                    r1 = rows[a, e]
+                    if r1 < 0:
+                        break
+                    c1 = cols[a, e]
+                    v1 = vals[ci, a, e]
+                    for f in range(t):
+                        r2 = rows[b, f]
+                        if r2 < 0:
+                            break
+                        s += v1 * vals[ci, b, f] * G[i, c1, r2] * G[i, cols[b, f], r1]
+                H[i, a, b] = s
+                H[i, b, a] = s
+    return H
+
+
+@njit(parallel=True, cache=True)
+def congruence(A, X, transpose_first):
+    """Aᵀ X A per block when ``transpose_first`` else A X Aᵀ (A, X (k, p, p))."""
+    k, p, _ = A.shape
+    out = np.empty((k, p, p))
+    for i in prange(k):
+        T = np.empty((p, p))
+        for a in range(p):
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += (A[i, t, a] if transpose_first else A[i, a, t]) * X[i, t, b]
+                T[a, b] = acc
+        for a in range(p):
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += T[a, t] * (A[i, t, b] if transpose_first else A[i, b, t])
+                out[i, a, b] = acc
+    return out
+
+
+@njit(parallel=True, cache=True)
+def min_scaled_eig(lam, D):
+    """min over blocks of λmin(diag(lam)^{-1/2} sym(D) diag(lam)^{-1/2})."""
+    k, p, _ = D.shape
+    out = np.empty(k)
+    for i in prange(k):
+        E = np.empty((p, p))
+        V = np.empty((p, p))
+        w = np.empty(p)
+        for a in range(p):
+            for b in range(p):
+                E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+        # a full step keeps the block inside (I + E ≻ 0, one Cholesky): the block does not
+        # limit α ≤ 1, so its λmin is not needed
+        for a in range(p):
+            V[a, a] = E[a, a] + 1.0 + 1e-12
+            for b in range(a + 1, p):
+                V[a, b] = E[a, b]
+                V[b, a] = E[a, b]
+        L = np.zeros((p, p))
+        if _chol(V, L):
+            out[i] = -0.5
+            continue
+        _jacobi(E, V, w)
+        out[i] = w.min()
+    return out.min() if k else 0.0

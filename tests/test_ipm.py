@@ -1,0 +1,60 @@
+"""The structured interior point (``ipm``) agrees with clarabel on the full step problem."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from bsi_icp.errors import SolverError
+from bsi_icp.sv.solvers import get_solver
+from bsi_icp.sv.solvers.ipm import IPMSolver, _nt_scaling
+from bsi_icp.sv.spaces import Space
+
+from test_active import CASES, instance
+
+
+@pytest.mark.parametrize("energy,space,hard", CASES, ids=[f"{e}-{s.name}-{'hard' if h else 'soft'}" for e, s, h in CASES])
+def test_ipm_matches_clarabel(energy, space, hard):
+    p = instance(energy, space, hard)
+    ref = get_solver("clarabel").solve(p)
+    res = get_solver("ipm").solve(p)
+    assert res.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-8)
+    r = p.residuals(res.x)
+    assert max(r["eq"], r["ineq"], r["upper"], r["lower"]) <= 1e-9
+    if p.lower is not None:
+        assert r["min_det"] > 0
+
+
+def test_ipm_warm_start_from_a_solution_is_as_good():
+    p = instance("aaap", Space("bsi", 1.2))
+    first = get_solver("ipm").solve(p)
+    again = get_solver("ipm").solve(p, warm=first.info["warm"])
+    assert again.objective == pytest.approx(first.objective, rel=1e-7, abs=1e-10)
+
+
+def test_nt_scaling_identities():
+    rng = np.random.default_rng(3)
+    for p in (3, 6):
+        A, B = rng.standard_normal((2, 50, p, p))
+        S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(p)
+        Y = B @ B.transpose(0, 2, 1) + 0.1 * np.eye(p)
+        Rinv, lam, G = _nt_scaling(S, Y)
+        R = np.linalg.inv(Rinv)
+        np.testing.assert_allclose(np.einsum("kji,kjl,klm->kim", R, Y, R), np.eye(p) * lam[:, None, :], atol=1e-8)
+        np.testing.assert_allclose(Rinv @ S @ Rinv.transpose(0, 2, 1), np.eye(p) * lam[:, None, :], atol=1e-8)
+        # W_nt = R Rᵀ maps the dual to the primal: W Y W = S
+        W = np.linalg.inv(G)
+        np.testing.assert_allclose(W @ Y @ W, S, rtol=1e-7, atol=1e-8)
+
+
+def test_general_equalities_are_refused_and_active_falls_back():
+    import dataclasses
+
+    p = instance("aaap", Space("bi", 1.4))
+    row = sp.csr_matrix(np.r_[1.0, 1.0, np.zeros(p.N - 2)][None, :])
+    x = get_solver("clarabel").solve(p).x
+    q = dataclasses.replace(p, Aeq=sp.vstack([p.Aeq, row]).tocsr(), beq=np.r_[p.beq, x[0] + x[1]])
+    with pytest.raises(SolverError, match="equality"):
+        IPMSolver().solve(q)
+    solver = get_solver("active")
+    res = solver.solve(q)
+    assert res.info["certified"] and res.info["fallbacks"] >= 1
