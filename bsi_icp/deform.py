@@ -272,13 +272,12 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
     summary["rounds"] = len(history)
     summary["seconds"] = time.perf_counter() - t0
     if cfg.energy == "eqc":  # rounds = outer τ-iterations; k = the bound of the last accepted one
-        kept = [h["eqc"] for h in history if h["eqc"]["feasible"]]
         summary["eqc_outer"] = len(history)
         summary["inner_rounds"] = int(sum(h["eqc"]["rounds"] for h in history))
-        # k: the bound of the run that produced the kept (best) map; eqc_lower: the largest k
-        # at which Algorithm 2 found no map
-        best = min(kept, key=lambda h: h["measured"]) if kept else None
-        k_final = best["k"] if best else cfg.eqc_k0
+        # k: the bound of the run that produced the kept map (the least measured maximum; it
+        # may come from a run that ended with τ > 0); eqc_lower: the largest k at which
+        # Algorithm 2 found no map with τ ≤ 0
+        k_final = min((h["eqc"] for h in history), key=lambda h: h["measured"])["k"]
         summary["eqc_lower"] = history[-1]["eqc"]["lo"]
     else:
         summary["inner_rounds"] = len(history)

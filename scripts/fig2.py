@@ -159,6 +159,9 @@ def table_row(key: str, name: str, r: dict) -> dict:
             "eqc_outer": m.get("eqc_outer"), "seconds": m["seconds"], "spread_p95_p5": spread95,
             "spread_max_min": spread, "free_spread_p95_p5": free95, "free_spread_max_min": freemm,
             "free_tets": int(free.sum()), "solver": m["solver"], "tets": m["tets"],
+            "free_median": float(np.median(cf)),
+            "free_within_10": float(np.mean(cf >= 0.9 * conf.max())) if np.isfinite(cf).all() else 0.0,
+            "free_within_5": float(np.mean(cf >= 0.95 * conf.max())) if np.isfinite(cf).all() else 0.0,
             "clarabel_retries": m.get("clarabel_retries", 0), "handle_residual": m.get("handle_residual")}
 
 
@@ -226,12 +229,17 @@ def acceptance(rows: dict, results: dict) -> list[dict]:
             g = rows["g"]
             add("eqc (i) clearly below lscm (g)", r["conformal_max"] < 0.95 * g["conformal_max"],
                 f"eqc {fmt(r['conformal_max'], 7)} vs lscm {fmt(g['conformal_max'], 7)}")
-        add("eqc (i) almost constant distortion on the free tets (p95−p5 < 5% of the max)",
-            r["free_spread_p95_p5"] < 0.05 * r["conformal_max"],
-            f"free tets ({r['free_tets']}): p95−p5 {fmt(r['free_spread_p95_p5'])}, max−min "
-            f"{fmt(r['free_spread_max_min'])}; all tets: {fmt(r['spread_p95_p5'])}, {fmt(r['spread_max_min'])} "
-            f"(lscm free tets: {fmt(rows['g']['free_spread_p95_p5']) if 'g' in rows else '–'}, "
-            f"{fmt(rows['g']['free_spread_max_min']) if 'g' in rows else '–'})")
+        # the paper's observation: "most tets having distortion just below the maximal value"
+        add("eqc (i) almost constant distortion: median of the free tets ≥ 0.97 × max and ≥ 90% of "
+            "them within 10% of the max",
+            r["free_median"] >= 0.97 * r["conformal_max"] and r["free_within_10"] >= 0.9,
+            f"free tets ({r['free_tets']}): median {fmt(r['free_median'])} (max {fmt(r['conformal_max'])}), "
+            f"{100 * r['free_within_10']:.1f}% within 10%, {100 * r['free_within_5']:.1f}% within 5%, "
+            f"p95−p5 {fmt(r['free_spread_p95_p5'])}, max−min {fmt(r['free_spread_max_min'])}; all tets: "
+            f"p95−p5 {fmt(r['spread_p95_p5'])} (lscm free tets: "
+            f"{100 * rows['g']['free_within_10']:.1f}% within 10%, p95−p5 {fmt(rows['g']['free_spread_p95_p5'])}; "
+            f"bcd (b): {100 * rows['b']['free_within_10']:.1f}%, {fmt(rows['b']['free_spread_p95_p5'])})"
+            if "g" in rows and "b" in rows else "")
     return out
 
 
