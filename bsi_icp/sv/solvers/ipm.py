@@ -197,6 +197,41 @@ def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Gro
     return out
 
 
+class BorderedFactor:
+    """Solve K y = r for sparse SPD K whose few dense columns (a bound variable shared by every
+    block, like the bsi scale s) are split off: K = [[A, B], [Bᵀ, C]] with A sparse, factored
+    by SuperLU (symmetric mode, minimum degree on AᵀA+A), and the small dense Schur complement
+    C − Bᵀ A⁻¹ B by Cholesky. A dense column makes the sparse factor several times costlier
+    (measured on a 5 000-tet interior cage: 0.95 s with it, 0.24 s without)."""
+
+    def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0):
+        K = sp.csc_matrix(K)
+        deg = np.diff(K.indptr)
+        n = K.shape[0]
+        dense = deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 else np.zeros(n, bool)
+        self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
+        A = K[self.s_idx][:, self.s_idx] if len(self.d_idx) else K
+        self.lu = sla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+        if len(self.d_idx):
+            B = K[self.s_idx][:, self.d_idx].toarray()
+            C = K[self.d_idx][:, self.d_idx].toarray()
+            self.AiB = self.lu.solve(B)
+            self.Sc = np.linalg.cholesky(C - B.T @ self.AiB)
+            self.B = B
+
+    def solve(self, r: np.ndarray) -> np.ndarray:
+        if not len(self.d_idx):
+            return self.lu.solve(r)
+        y = self.lu.solve(r[self.s_idx])
+        z = r[self.d_idx] - self.B.T @ y
+        x2 = np.linalg.solve(self.Sc.T, np.linalg.solve(self.Sc, z))
+        out = np.empty_like(r)
+        out[self.s_idx] = y - self.AiB @ x2
+        out[self.d_idx] = x2
+        return out
+
+
 def _nt_scaling(S: np.ndarray, Y: np.ndarray):
     """Batched NT scaling of PD blocks: (Rinv, lam, G) with Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam),
     G = Rinvᵀ Rinv = W_nt⁻¹ (compiled, :mod:`.ipm_kernels`)."""
@@ -334,9 +369,8 @@ class IPMSolver:
                                (y_in / s_in) if Ain is not None else None, reg)
             Kf = Kfull if all_free else sp.csc_matrix(Kfull[free][:, free])
             try:
-                lu = sla.splu(Kf, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                              options={"SymmetricMode": True})
-            except RuntimeError:
+                lu = BorderedFactor(Kf)
+            except (RuntimeError, np.linalg.LinAlgError):
                 status = "numerical"
                 break
             lam_in = np.sqrt(s_in * y_in)
