@@ -70,3 +70,15 @@ def test_baseline_runs_and_reports_same_metrics(pair):
     for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "flipped", "surface_flipped"):
         assert key in res.metrics
     assert res.metrics["gt_mean"] < res.metrics["gt_initial_mean"]
+
+
+def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
+    """fTetWild (the interior cage) is not deterministic; a saved cage makes a run repeatable."""
+    cfg = dict(FAST, method="bsi", cage="interior", align="similarity", solver="active")
+    first = register(*pair, cfg)
+    first.save(tmp_path / "a")
+    again = [register(*pair, dict(cfg, cage_file=str(tmp_path / "a" / "cage_source.vtu"))) for _ in range(2)]
+    np.testing.assert_allclose(again[0].cage_V, first.cage_V, atol=1e-9)
+    np.testing.assert_array_equal(again[0].cage_T, first.cage_T)
+    np.testing.assert_array_equal(again[0].deformed_V, again[1].deformed_V)
+    np.testing.assert_array_equal(again[0].cage_U, again[1].cage_U)

@@ -17,9 +17,11 @@ def register_cmd(
     align: Optional[str] = typer.Option(None, help="none | similarity | global"),
     cage: Optional[str] = typer.Option(None, help="enclosing | interior"),
     cage_tets: Optional[int] = typer.Option(None, help="target number of cage tets"),
+    cage_file: Optional[Path] = typer.Option(None, "--cage-file",
+                                             help="reuse a cage (tet mesh in the source's frame, e.g. an earlier run's cage_source.vtu)"),
     k_max: Optional[float] = typer.Option(None, "--k-max", help="final bound on scaled isometric distortion"),
     iterations: Optional[int] = typer.Option(None, help="ICP iterations"),
-    solver: Optional[str] = typer.Option(None, help="admm | clarabel | cvxpy[:SOLVER]"),
+    solver: Optional[str] = typer.Option(None, help="active (default) | ipm | clarabel | admm | cvxpy[:SOLVER]"),
     landmarks: Optional[Path] = typer.Option(None, help="landmark pairs file: 'source_vertex target_vertex' per line"),
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="same-connectivity or a surface file"),
     seed: Optional[int] = typer.Option(None, help="random seed"),
@@ -31,6 +33,7 @@ def register_cmd(
     from ..registration.config import RegistrationConfig
 
     overrides = {"method": method, "align": align, "cage": cage, "cage_tets": cage_tets, "k_max": k_max,
+                 "cage_file": str(cage_file) if cage_file else None,
                  "iterations": iterations, "solver": solver, "seed": seed,
                  "landmarks": str(landmarks) if landmarks else None}
     if config is not None:

@@ -81,7 +81,12 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["align"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    if cfg.cage == "enclosing":
+    if cfg.cage_file:
+        from ..mesh.io import load_tetmesh
+
+        CV, CT = load_tetmesh(cfg.cage_file)  # in the source's frame: aligned like the source
+        CV = _apply(al.matrix, CV)
+    elif cfg.cage == "enclosing":
         CV, CT = cage_mod.enclosing_cage(SV, S.F, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed)
     else:
         CV, CT = cage_mod.interior_cage(SV, S.F, target_tets=cfg.cage_tets)

@@ -21,6 +21,8 @@ class RegistrationConfig(BaseModel):
     align: Literal["none", "similarity", "global"] = "similarity"
     cage: Literal["enclosing", "interior"] = "enclosing"
     cage_tets: int = Field(3000, ge=50, le=500_000)
+    cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
+                                     "the cage instead of building one; a run's cage_source.vtu can be reused")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
     hks_eigenpairs: int = Field(100, ge=2)
     hks_times: int = Field(16, ge=1)

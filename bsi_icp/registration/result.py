@@ -41,7 +41,7 @@ class RegistrationResult:
     target_path: Path | None = None
 
     def save(self, out: str | Path) -> Path:
-        """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu,
+        """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu, cage_source.vtu,
         correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
         from ..mesh.io import save_surface
 
@@ -53,6 +53,9 @@ class RegistrationResult:
         stem = self.source_path.stem if self.source_path is not None else "source"
         save_surface(out / f"{stem}_deformed{suffix}", self.deformed_V, self.source_F)
         write_tetmesh(out / "cage_rest.vtu", self.cage_V, self.cage_T)
+        # the cage in the source's own frame: ``cage_file`` of a later run reuses it exactly
+        Minv = np.linalg.inv(np.asarray(self.alignment, dtype=float))
+        write_tetmesh(out / "cage_source.vtu", self.cage_V @ Minv[:3, :3].T + Minv[:3, 3], self.cage_T)
         cell = {}
         for key, v in self.per_tet.items():
             v = np.asarray(v, dtype=float)
