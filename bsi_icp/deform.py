@@ -84,7 +84,7 @@ class DeformConfig(_Strict):
     energy: str = "arap"
     space: str = "none"
     k: float = 2.0
-    solver: str = "clarabel"
+    solver: str = "active"
     max_rounds: int = Field(30, ge=1)
     eps: float = Field(1e-4, ge=0)
     eqc_k0: float = Field(50.0, ge=1)

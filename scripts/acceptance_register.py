@@ -24,10 +24,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
-BODY = {"align": "none", "cage_tets": 4000, "cage_margin": 0.02, "iterations": 30, "k_max": 2.5,
+# human test pair: an interior cage (articulation), otherwise the register defaults
+BODY = {"align": "none", "cage": "interior", "cage_tets": 3000, "iterations": 30, "k_max": 2.5,
         "delta": 0.1, "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
-TEETH = {"align": "similarity", "cage_tets": 1500, "iterations": 20, "k_max": 1.5, "delta": 0.05,
-         "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
+# jump pairs (large articulation, landmarks): configs/register/body.yaml
+JUMP = {"align": "none", "cage": "interior", "cage_tets": 600, "iterations": 10, "rounds": 1, "k_max": 2.0,
+        "delta": 0.1, "hks_eigenpairs": 30, "lambda_smooth": 1e-4}
+# teeth: configs/register/anatomical.yaml
+TEETH = {"align": "similarity", "cage": "enclosing", "cage_tets": 6000, "iterations": 30, "k_max": 3.0,
+         "delta": 0.1, "lambda_smooth": 1e-6, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
 
 
 def cases(which):
@@ -39,11 +44,11 @@ def cases(which):
     if "jump" in which:
         for tag in ("d03", "s005"):
             out.append((f"jump {tag} +landmarks", h / "jump_source.obj", h / f"jump_target_{tag}.obj",
-                        dict(BODY, cage_tets=2500, iterations=25), h / f"jump_landmarks_{tag}.txt", "same-connectivity"))
+                        JUMP, h / f"jump_landmarks_{tag}.txt", "same-connectivity"))
     if "jump-nolm" in which:
         for tag in ("d03", "s005"):
             out.append((f"jump {tag} no landmarks", h / "jump_source.obj", h / f"jump_target_{tag}.obj",
-                        dict(BODY, cage_tets=2500, iterations=25), None, "same-connectivity"))
+                        JUMP, None, "same-connectivity"))
     if "teeth" in which:
         for a, b in (("a10", "a13"), ("j01", "j02"), ("x03", "x04")):
             for s, d in ((a, b), (b, a)):

@@ -68,7 +68,9 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
         prob = make_round(R)
         t0 = time.perf_counter()
         try:
-            res: StepResult = solver.solve(prob, warm=state)
+            # the first round is solved relative to the start x (a reference point for the shifted
+            # forms of the exact backends), later ones from the previous round's solver state
+            res: StepResult = solver.solve(prob, warm=state if state is not None else {"x": x})
         except InfeasibleError:
             if rnd > 0 or not phase1:
                 raise
@@ -138,12 +140,13 @@ def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_roun
 
     Returns (x, rounds). Raises InfeasibleError naming the best t reached when t stays ≥ 0.
     """
-    x = np.r_[x0, 0.0]
+    solver = getattr(solver, "phase1", solver)  # a working-set solver hands over its inner one
+    x = np.r_[x0, _violation(problem, x0) * 1.1 + 1e-3]  # strictly feasible for the relaxation
     best = np.inf
     for rnd in range(max_rounds):
         R = closest_rotation(problem.blocks(x[:-1]))
         relaxed = relax(make_round(R))
-        res = solver.solve(relaxed)
+        res = solver.solve(relaxed, warm={"x": x})
         t = res.x[-1]
         x = res.x
         if t < -margin:
@@ -154,6 +157,21 @@ def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_roun
     raise InfeasibleError(f"no map satisfies the bounds from this start: phase I stopped at "
                           f"t = {x[-1]:.3g} > 0 (the bounds would need to be relaxed by that much); "
                           "loosen k, move the handles less, or use soft handles")
+
+
+def _violation(problem: StepProblem, x: np.ndarray) -> float:
+    """The least t ≥ 0 with σmax(A_j) ≤ Γ_j + t and λmin(sym R_jᵀA_j) ≥ γ_j − t at x."""
+    A = problem.blocks(x)
+    worst = 0.0
+    if problem.upper is not None and len(problem.upper.idx):
+        b = problem.upper
+        worst = max(worst, float(np.max(np.linalg.norm(A[b.idx], ord=2, axis=(1, 2)) - b.values(x))))
+    if problem.lower is not None and len(problem.lower.idx):
+        b = problem.lower
+        M = np.einsum("jca,jcb->jab", problem.rotations()[b.idx], A[b.idx])
+        lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
+        worst = max(worst, float(np.max(b.values(x) - lmin)))
+    return worst
 
 
 # ------------------------------------------------------------------------------------ eqc

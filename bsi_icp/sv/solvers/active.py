@@ -158,6 +158,20 @@ class ActiveSetSolver:
             return False
         return True
 
+    @property
+    def phase1(self):
+        """The solver for phase-I problems (min t over relaxed bounds): every block matters
+        there, so the working set only adds solves; the inner solver takes the whole problem."""
+        outer = self
+
+        class _Full:
+            name = f"{outer.name}:phase1"
+
+            def solve(self, p, warm=None):
+                return outer._inner_solve(p, warm)
+
+        return _Full()
+
     def _inner_solve(self, p: StepProblem, warm):
         from ...errors import SolverError
 

@@ -268,9 +268,9 @@ class IPMSolver:
     name = "ipm"
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
-                 step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0):
+                 step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.dual_scale = dual_scale
+        self.dual_scale, self.mu_min = dual_scale, mu_min
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
@@ -311,8 +311,11 @@ class IPMSolver:
             raise SolverError("ipm: the problem has no cone constraint; use the direct backend")
         # ---- start: slacks at the reference point pushed into the interior, duals = identity
         S = [g.M(d) for g in groups]
-        S = [s + np.maximum(0.0, 1e-2 - np.linalg.eigvalsh(s)[:, 0])[:, None, None] * np.eye(g.p)
-             for s, g in zip(S, groups)]
+        # blocks below a floor are shifted up to it; the floor grows with the worst violation
+        # (CVXOPT shifts every slack by 1 + the violation; a per-block shift keeps a warm start)
+        lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
+        floor = max(1e-2, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
+        S = [s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p) for s, l, g in zip(S, lmins, groups)]
         # duals on the central path of the start, Y = μ0 S⁻¹ (so S Y = μ0 I in every block), with
         # μ0 balancing the dual residual against the objective: a bound variable shared by
         # every block (the bsi scale) sees the sum of all of them
@@ -325,7 +328,7 @@ class IPMSolver:
         if Ain is not None:
             adj += Ain.T @ y_in
         mu0 = self.dual_scale * max(1.0, np.abs(q[free]).max(initial=0.0)) / max(np.abs(adj[free]).max(initial=0.0), 1e-300)
-        mu0 = float(np.clip(mu0, 1e-10, 1e2))
+        mu0 = float(np.clip(mu0, self.mu_min, 1e2))
         Y = [mu0 * y for y in Y]
         y_in = mu0 * y_in
         hscale = max(1.0, max((np.abs(g.z0).max() for g in groups), default=0.0),
@@ -358,6 +361,12 @@ class IPMSolver:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e}")
             if pres <= self.tol and dres <= self.tol and rgap <= self.tol:
                 status = "solved"
+                break
+            if it > 25 and pres > 1e3 * self.tol and pres > 0.5 * history[-11][0]:
+                # the primal residual has stopped falling: most likely an infeasible round
+                # (Algorithm 2's first round from rotations of the rest pose). No certificate is
+                # attempted here: the caller hands the round to clarabel, which has one.
+                status = "stalled (infeasible?)"
                 break
             # scaling and the reduced matrix
             try:
