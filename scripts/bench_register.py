@@ -5,7 +5,7 @@ backend), the same with the exact `clarabel` backend, and trimesh's `nricp_amber
 optional import, skipped with a message when absent); prints time, ground-truth error, fit,
 distortion and flips of each, the cost of each stage of ours, and the time ratios.
 
-    python scripts/bench_register.py [--data ../shared/data] [--skip-exact] [--skip-peer]
+    python scripts/bench_register.py [--data ../shared/data] [--skip-exact] [--exact NAME] [--skip-peer]
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--skip-exact", action="store_true")
+    ap.add_argument("--exact", default="clarabel", help="exact backend to compare with (clarabel, active:clarabel)")
     ap.add_argument("--skip-peer", action="store_true")
     args = ap.parse_args()
     src, tgt = args.data / "human" / "test_source.obj", args.data / "human" / "test_target.obj"
@@ -66,7 +67,7 @@ def main():
         return 0
     rows = {"bsi (default backend)": run_ours(src, tgt, {})}
     if not args.skip_exact:
-        rows["bsi (clarabel, exact)"] = run_ours(src, tgt, {"solver": "clarabel"})
+        rows[f"bsi ({args.exact}, exact)"] = run_ours(src, tgt, {"solver": args.exact})
     if not args.skip_peer:
         rows["trimesh nricp_amberg"] = run_amberg(src, tgt)
     print(f"\n{'method':26s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'surf flips':>11s}")

@@ -1,4 +1,4 @@
-"""Benchmark the ADMM backend against clarabel on generated cages (issue 4).
+"""Benchmark the fast backends (ipm, active, admm) against clarabel on generated cages (issue 4).
 
 For each size: a registration-like objective (soft pulls of a random 20 % of the vertices
 toward a smoothly bent and locally stretched target, plus aaap) over bsi(k=1.5);
@@ -70,6 +70,12 @@ def main():
     args = ap.parse_args()
     print(f"{'tets':>6} {'case':<12} {'solver':<9} {'obj':>14} {'gap':>9} {'worst':>8} {'min det':>8} "
           f"{'time s':>8} {'peak MB':>8} {'ratio':>6}", flush=True)
+    # compiled kernels (numba) are loaded or compiled on their first call: warm them up on a
+    # small instance so that the timed solves measure the solver, not the JIT
+    wm, wt = instance(200)
+    wp = wt.round(closest_rotation(wt.base.blocks(wt.initial_x(wm.V))))
+    for fast in args.fast:
+        get_solver(fast).solve(wp)
     for size in args.sizes:
         mesh, tmpl = instance(size)
         x0 = tmpl.initial_x(mesh.V)

@@ -1,13 +1,16 @@
 # Tuned defaults for anatomical surfaces (bones, teeth from CT): unrelated scanner poses and
-# scales, open crown surfaces. An enclosing cage warps the space around the surface.
+# scales, open crown surfaces. An enclosing cage warps the space around the surface; a fine cage
+# (6000 tets) and a light aaap term let it follow the shape differences between individuals
+# while every tet stays within the bound (measured in docs/registration.md: symmetric fit RMS
+# 0.4-1.0% of the target's diagonal on the teeth pairs, no flipped tet).
 method: bsi
 align: similarity
 cage: enclosing
-cage_tets: 1500
+cage_tets: 6000
 cage_margin: 0.02
-iterations: 20
+iterations: 30
 rounds: 2
-k_max: 2.5
+k_max: 3.0
 delta: 0.1
 lambda_fit: 1.0
-lambda_smooth: 0.0001
+lambda_smooth: 1.0e-6

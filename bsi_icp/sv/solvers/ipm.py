@@ -260,6 +260,8 @@ def _sym(A):
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
+    ``threads``: numba threads for the block kernels (None: 1 below 20 000 blocks, where thread
+    start-up and spinning beside other work cost more than they save, else all).
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
     bounds so that the residual left at ``tol`` cannot put a block outside its bound.
@@ -268,17 +270,25 @@ class IPMSolver:
     name = "ipm"
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
-                 step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2):
+                 step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
+                 threads: int | None = None):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.dual_scale, self.mu_min = dual_scale, mu_min
+        self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
         # only contend for the same cores (measured 1.6 s against 2.0-3.5 s on a 3k-tet round).
+        import numba
         from threadpoolctl import threadpool_limits
 
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self._solve(problem, warm)
+        before = numba.get_num_threads()
+        want = self.threads if self.threads is not None else (1 if problem.m < 20000 else before)
+        numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
+        try:
+            with threadpool_limits(limits=1, user_api="blas"):
+                return self._solve(problem, warm)
+        finally:
+            numba.set_num_threads(before)
 
     def _solve(self, problem: StepProblem, warm=None) -> StepResult:
         t0 = time.perf_counter()
@@ -454,8 +464,11 @@ class IPMSolver:
             raise SolverError(f"ipm did not solve the step problem: {status} after {it} iterations "
                               f"(primal {last[0]:.1e}, dual {last[1]:.1e}, gap {last[2]:.1e}; "
                               f"{problem.m} blocks, {N} unknowns); use clarabel")
-        worst = problem.worst_violation(x)
+        r = problem.residuals(x)  # measured from x: the certificate
+        worst = max(r["eq"], r["ineq"], r["upper"], r["lower"])
+        has_lower = problem.lower is not None and len(problem.lower.idx) > 0
+        certified = bool(worst <= 1e-9 and (not has_lower or r["min_det"] > 0))
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
-                          info={"worst_violation": worst, "warm": {"x": x.copy()},
-                                "residuals": history[-1]})
+                          info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
+                                "warm": {"x": x.copy()}, "residuals": history[-1]})
