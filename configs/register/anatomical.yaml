@@ -8,9 +8,9 @@ align: similarity
 cage: enclosing
 cage_tets: 6000
 cage_margin: 0.02
-iterations: 30
+iterations: 45
 rounds: 2
-k_max: 3.0
+k_max: 3.5
 delta: 0.1
 lambda_fit: 1.0
 lambda_smooth: 1.0e-6
