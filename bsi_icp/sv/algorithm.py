@@ -161,17 +161,8 @@ def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_roun
 
 def _violation(problem: StepProblem, x: np.ndarray) -> float:
     """The least t ≥ 0 with σmax(A_j) ≤ Γ_j + t and λmin(sym R_jᵀA_j) ≥ γ_j − t at x."""
-    A = problem.blocks(x)
-    worst = 0.0
-    if problem.upper is not None and len(problem.upper.idx):
-        b = problem.upper
-        worst = max(worst, float(np.max(np.linalg.norm(A[b.idx], ord=2, axis=(1, 2)) - b.values(x))))
-    if problem.lower is not None and len(problem.lower.idx):
-        b = problem.lower
-        M = np.einsum("jca,jcb->jab", problem.rotations()[b.idx], A[b.idx])
-        lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
-        worst = max(worst, float(np.max(b.values(x) - lmin)))
-    return worst
+    gaps = [g for g in problem.bound_gaps(x) if g is not None]
+    return max([0.0] + [float(-g.min()) for g in gaps])
 
 
 # ------------------------------------------------------------------------------------ eqc

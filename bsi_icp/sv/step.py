@@ -106,6 +106,18 @@ class StepProblem:
             changes["c"] = float(c)
         return dataclasses.replace(self, **changes)
 
+    def bound_gaps(self, x: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Absolute gaps at x: ``Γ − σmax(A)`` on the upper blocks and ``λmin(sym RᵀA) − γ`` on
+        the lower ones (negative = violated), each ``(k,)`` or None without such bounds."""
+        A = self.blocks(x)
+        up = lo = None
+        if self.upper is not None and len(self.upper.idx):
+            up = self.upper.values(x) - np.linalg.norm(A[self.upper.idx], ord=2, axis=(1, 2))
+        if self.lower is not None and len(self.lower.idx):
+            M = np.einsum("jca,jcb->jab", self.rotations()[self.lower.idx], A[self.lower.idx])
+            lo = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0] - self.lower.values(x)
+        return up, lo
+
     def residuals(self, x: np.ndarray) -> dict:
         """Constraint residuals at x, measured directly (not from any solver's report).
 

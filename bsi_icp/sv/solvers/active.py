@@ -39,20 +39,15 @@ def block_slack(problem: StepProblem, x: np.ndarray) -> tuple[np.ndarray, np.nda
     block has no such bound; negative = violated). Upper: (Γ − σmax)/max(|Γ|,1); lower:
     (λmin(sym RᵀA) − γ)/max(|γ|,1), and −inf where det A ≤ 0."""
     m = problem.m
-    A = problem.blocks(x)
     up = np.full(m, np.inf)
     lo = np.full(m, np.inf)
-    if problem.upper is not None and len(problem.upper.idx):
-        G = problem.upper.values(x)
-        smax = np.linalg.norm(A[problem.upper.idx], ord=2, axis=(1, 2))
-        up[problem.upper.idx] = (G - smax) / np.maximum(np.abs(G), 1.0)
-    if problem.lower is not None and len(problem.lower.idx):
+    gu, gl = problem.bound_gaps(x)
+    if gu is not None:
+        up[problem.upper.idx] = gu / np.maximum(np.abs(problem.upper.values(x)), 1.0)
+    if gl is not None:
         idx = problem.lower.idx
-        g = problem.lower.values(x)
-        M = np.einsum("jca,jcb->jab", problem.rotations()[idx], A[idx])
-        lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
-        s = (lmin - g) / np.maximum(np.abs(g), 1.0)
-        s[np.linalg.det(A[idx]) <= 0] = -np.inf
+        s = gl / np.maximum(np.abs(problem.lower.values(x)), 1.0)
+        s[np.linalg.det(problem.blocks(x)[idx]) <= 0] = -np.inf
         lo[idx] = s
     return up, lo
 
@@ -63,6 +58,16 @@ def _restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
         return None
     sel = keep[b.idx]
     return Bound(b.idx[sel], sp.csr_matrix(b.G[sel] * factor), b.g0[sel] * factor)
+
+
+class _WholeProblem:
+    """``solve(problem, warm)`` by an ActiveSetSolver's inner solver (clarabel where it fails)."""
+
+    def __init__(self, outer: "ActiveSetSolver"):
+        self.outer, self.name = outer, f"{outer.name}:phase1"
+
+    def solve(self, p: StepProblem, warm=None) -> StepResult:
+        return self.outer._inner_solve(p, warm)
 
 
 class ActiveSetSolver:
@@ -162,15 +167,7 @@ class ActiveSetSolver:
     def phase1(self):
         """The solver for phase-I problems (min t over relaxed bounds): every block matters
         there, so the working set only adds solves; the inner solver takes the whole problem."""
-        outer = self
-
-        class _Full:
-            name = f"{outer.name}:phase1"
-
-            def solve(self, p, warm=None):
-                return outer._inner_solve(p, warm)
-
-        return _Full()
+        return _WholeProblem(self)
 
     def _inner_solve(self, p: StepProblem, warm):
         from ...errors import SolverError

@@ -130,8 +130,14 @@ class _Assembler:
             c = np.tile(g.cols, (1, g.nl)).ravel()
             rows.append(r), cols.append(c)
         if Ain is not None:
-            AtA = (Ain.T @ Ain).tocoo()
-            rows.append(AtA.row), cols.append(AtA.col)
+            # Ainᵀ D Ain = Σ_r D_r a_r a_rᵀ: every (i, j) pair of a row's nonzeros, with its row
+            A = sp.csr_matrix(Ain)
+            rid = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+            rep = np.diff(A.indptr)[rid]                 # each nonzero pairs with its row's
+            pi = np.repeat(np.arange(A.nnz), rep)
+            pj = A.indptr[rid[pi]] + np.arange(len(pi)) - np.repeat(np.cumsum(rep) - rep, rep)
+            self.in_row, self.in_coef = rid[pi], A.data[pi] * A.data[pj]
+            rows.append(A.indices[pi]), cols.append(A.indices[pj])
         rows.append(np.arange(N)), cols.append(np.arange(N))  # the diagonal (regularization)
         keys = [np.asarray(c, np.int64) * N + np.asarray(r, np.int64) for r, c in zip(rows, cols)]
         uk = np.unique(np.concatenate(keys))
@@ -145,7 +151,7 @@ class _Assembler:
         self.g_pos = [np.searchsorted(uk, k_) for k_ in keys[1:1 + len(groups)]]
         self.Ain = Ain
         if Ain is not None:
-            self.AtA_pos = np.searchsorted(uk, keys[1 + len(groups)])
+            self.in_pos = np.searchsorted(uk, keys[1 + len(groups)])
         self.diag_pos = np.searchsorted(uk, np.arange(N, dtype=np.int64) * (N + 1))
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
@@ -153,47 +159,30 @@ class _Assembler:
         for pos, L in zip(self.g_pos, locals_):
             data += np.bincount(pos, L.ravel(), minlength=self.nnz)
         if self.Ain is not None and Din is not None:
-            AtA = (self.Ain.T @ sp.diags(Din) @ self.Ain).tocoo()
-            key = AtA.col.astype(np.int64) * self.N + AtA.row
-            data += np.bincount(np.searchsorted(self._keys_all(), key), AtA.data, minlength=self.nnz)
+            data += np.bincount(self.in_pos, self.in_coef * Din[self.in_row], minlength=self.nnz)
         data[self.diag_pos] += reg
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.N, self.N))
 
-    def _keys_all(self):
-        if not hasattr(self, "_uk"):
-            colidx = np.repeat(np.arange(self.N), np.diff(self.indptr))
-            self._uk = colidx.astype(np.int64) * self.N + self.indices
-        return self._uk
-
 
 def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Group]:
-    out = []
+    """The upper and lower LMI groups of ``problem`` relative to x_ref, bounds tightened by
+    ``margin`` (Γ → (1 − margin) Γ, γ → (1 + margin) γ)."""
     d = problem.d
-    if problem.upper is not None and len(problem.upper.idx):
-        b = problem.upper
+    out = []
+    for b, factor in ((problem.upper, 1.0 - margin), (problem.lower, 1.0 + margin)):
+        if b is None or not len(b.idx):
+            continue
         k = len(b.idx)
         Z, z0 = _stacked(problem, b)
         z0 = (z0 + Z @ x_ref).reshape(k, d * d + 1)
-        C = sets.upper_lmi_coefficients(d)
-        if margin:  # Γ → (1 − margin) Γ
-            Z = sp.csr_matrix(Z)
-            scale = np.ones(d * d + 1)
-            scale[-1] = 1.0 - margin
-            Z = sp.diags(np.tile(scale, k)) @ Z
-            z0 = z0 * scale
-        out.append(_Group(C, True, Z, z0))
-    if problem.lower is not None and len(problem.lower.idx):
-        b = problem.lower
-        k = len(b.idx)
-        Z, z0 = _stacked(problem, b)
-        z0 = (z0 + Z @ x_ref).reshape(k, d * d + 1)
-        C = sets.lower_lmi_coefficients(problem.rotations()[b.idx])
-        if margin:  # γ → (1 + margin) γ
-            scale = np.ones(d * d + 1)
-            scale[-1] = 1.0 + margin
-            Z = sp.diags(np.tile(scale, k)) @ sp.csr_matrix(Z)
-            z0 = z0 * scale
-        out.append(_Group(np.ascontiguousarray(C), False, Z, z0))
+        scale = np.ones(d * d + 1)
+        scale[-1] = factor
+        Z = sp.diags(np.tile(scale, k)) @ sp.csr_matrix(Z)
+        if b is problem.upper:
+            out.append(_Group(sets.upper_lmi_coefficients(d), True, Z, z0 * scale))
+        else:
+            C = sets.lower_lmi_coefficients(problem.rotations()[b.idx])
+            out.append(_Group(np.ascontiguousarray(C), False, Z, z0 * scale))
     return out
 
 

@@ -195,8 +195,9 @@ def _project_lower(p, R, t, w, out, lam, Q, sd, m3):
 
 
 @njit(cache=True, parallel=True, fastmath=False)
-def upper_update(a, b, idx, z, u, alpha, w, wblk, acc):
-    """ADMM local step for the C^Γ copies; also accumulates the Jᵀ right-hand side.
+def _copy_update(a, b, idx, R, lower, z, u, alpha, w, wblk, acc):
+    """ADMM local step for the C^Γ copies (``lower`` False) or the R·C_γ copies (True, ``R (m, 9)``
+    row-major rotations); also accumulates the Jᵀ right-hand side.
 
     ``a (9m,)`` = J x + j0 at the new x̃, ``b (k,)`` the bound values G x̃ + g0 on blocks
     ``idx (k,)``; ``z, u (k, 10)`` copies and scaled duals ([vec A, t] rows), updated in place
@@ -220,7 +221,10 @@ def upper_update(a, b, idx, z, u, alpha, w, wblk, acc):
                 p[r] = v + u[i, r]
                 u[i, r] += v  # u ← u + v − z_new, finished below
             vt = alpha * b[i] + (1.0 - alpha) * z[i, 9]
-            tp = _project_upper(p, vt + u[i, 9], w, out, lam, Q, sd, m3)
+            if lower:
+                tp = _project_lower(p, R[j], vt + u[i, 9], w, out, lam, Q, sd, m3)
+            else:
+                tp = _project_upper(p, vt + u[i, 9], w, out, lam, Q, sd, m3)
             u[i, 9] += vt - tp
             z[i, 9] = tp
             for r in range(9):
@@ -229,32 +233,17 @@ def upper_update(a, b, idx, z, u, alpha, w, wblk, acc):
                 acc[9 * j + r] += wblk[i] * (out[r] - u[i, r])
 
 
-@njit(cache=True, parallel=True, fastmath=False)
+_NO_R = np.zeros((1, 9))
+
+
+def upper_update(a, b, idx, z, u, alpha, w, wblk, acc):
+    """:func:`_copy_update` for the C^Γ copies."""
+    _copy_update(a, b, idx, _NO_R, False, z, u, alpha, w, wblk, acc)
+
+
 def lower_update(a, b, idx, R, z, u, alpha, w, wblk, acc):
-    """As :func:`upper_update` for the R·C_γ copies; ``R (m, 9)`` row-major rotations."""
-    k = len(idx)
-    nchunk = (k + _CHUNK - 1) // _CHUNK
-    for c in prange(nchunk):
-        p = np.empty(10)
-        out = np.empty(9)
-        lam = np.empty(3)
-        Q = np.empty((3, 3))
-        sd = np.empty(3)
-        m3 = np.empty((3, 3))
-        for i in range(c * _CHUNK, min(k, (c + 1) * _CHUNK)):
-            j = idx[i]
-            for r in range(9):
-                v = alpha * a[9 * j + r] + (1.0 - alpha) * z[i, r]
-                p[r] = v + u[i, r]
-                u[i, r] += v
-            vt = alpha * b[i] + (1.0 - alpha) * z[i, 9]
-            tp = _project_lower(p, R[j], vt + u[i, 9], w, out, lam, Q, sd, m3)
-            u[i, 9] += vt - tp
-            z[i, 9] = tp
-            for r in range(9):
-                z[i, r] = out[r]
-                u[i, r] -= out[r]
-                acc[9 * j + r] += wblk[i] * (out[r] - u[i, r])
+    """:func:`_copy_update` for the R·C_γ copies; ``R (m, 9)`` row-major rotations."""
+    _copy_update(a, b, idx, R, True, z, u, alpha, w, wblk, acc)
 
 
 @njit(cache=True, parallel=True)
