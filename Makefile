@@ -8,7 +8,8 @@ OUT    ?= out/demo
 
 setup: $(VENV)/.installed
 
-# System libraries the wheels load (open3d needs libusb-1.0; numba/open3d need libgomp).
+# System libraries the wheels load (open3d needs libusb-1.0; numba/open3d need libgomp) and
+# SuiteSparse + OpenBLAS, which scikit-sparse (extra `fast`) builds against.
 system:
 	@bash scripts/setup_system.sh
 
@@ -16,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	@$(MAKE) --no-print-directory system
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,peers]'
+	$(BIN)/pip install -q -e '.[dev,peers,fast]'
 	@touch $@
 
 demo: setup

@@ -100,8 +100,9 @@ class ComponentSolver:
 
     @staticmethod
     def _factor(A):
-        return sla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                        options={"SymmetricMode": True})
+        from .spd import SPDFactor
+
+        return SPDFactor(A)
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         y = np.empty(self.n)
@@ -112,7 +113,7 @@ class ComponentSolver:
 
     @property
     def nnz(self) -> int:
-        return int(sum(lu.L.nnz + lu.U.nnz for lu, _ in self.groups))
+        return int(sum(f.nnz for f, _ in self.groups))
 
 
 def _same_matrix(A: sp.csr_matrix, B: sp.csr_matrix) -> bool:

@@ -17,8 +17,9 @@ system reduces to one N×N matrix
     K = P + Σ_i Z_iᵀ H_i Z_i + Ainᵀ diag(y/s) Ain,      (H_i)_ab = tr(C_a W_i⁻¹ C_b W_i⁻¹),
 
 whose sparsity is that of the cage's vertex adjacency (a 10×10 H_i per block, computed for all
-blocks at once with batched numpy), factored once per iteration with a sparse LU in symmetric
-mode and used twice (Mehrotra predictor and corrector).
+blocks at once by a compiled kernel), factored once per iteration (CHOLMOD's supernodal
+Cholesky with its ordering analysed once per solve; SuperLU without scikit-sparse) and used
+twice (Mehrotra predictor and corrector).
 
 NT scaling per block (CVXOPT, §4.2 of "The CVXOPT linear and quadratic cone program solvers"):
 with Cholesky factors S = L_s L_sᵀ, Y = L_y L_yᵀ and the SVD L_yᵀ L_s = U Λ Vᵀ,
@@ -42,6 +43,7 @@ from ...errors import SolverError
 from .. import sets
 from ..step import StepProblem, StepResult
 from .clarabel import _stacked, reference_point
+from .spd import SPDFactor
 
 
 class _Group:
@@ -116,8 +118,8 @@ class _Group:
         """Eᵀ H E per block (k, nl, nl), (H_i)_ab = tr(C_a G_i C_b G_i), G = W_nt⁻¹."""
         from . import ipm_kernels as kern
 
-        H = kern.schur_blocks(self.c_rows, self.c_cols, self.c_vals, self.shared, G)
-        return np.einsum("kai,kab,kbj->kij", self.E, H, self.E, optimize=True)
+        return kern.local_schur(self.c_rows, self.c_cols, self.c_vals, self.shared,
+                                np.ascontiguousarray(G), self.E)
 
 
 class _Assembler:
@@ -189,9 +191,11 @@ def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Gro
 class BorderedFactor:
     """Solve K y = r for sparse SPD K whose few dense columns (a bound variable shared by every
     block, like the bsi scale s) are split off: K = [[A, B], [Bᵀ, C]] with A sparse, factored
-    by SuperLU (symmetric mode, minimum degree on AᵀA+A), and the small dense Schur complement
-    C − Bᵀ A⁻¹ B by Cholesky. A dense column makes the sparse factor several times costlier
-    (measured on a 5 000-tet interior cage: 0.95 s with it, 0.24 s without)."""
+    by :class:`.spd.SPDFactor` (CHOLMOD, or SuperLU without scikit-sparse), and the small dense
+    Schur complement C − Bᵀ A⁻¹ B by Cholesky. A dense column makes the sparse factor several
+    times costlier (SuperLU on a 5 000-tet interior cage: 0.95 s with it, 0.24 s without).
+    The split and the symbolic analysis are made once; ``refactor`` takes new values on the
+    same pattern (every iteration of one solve)."""
 
     def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0):
         K = sp.csc_matrix(K)
@@ -199,20 +203,28 @@ class BorderedFactor:
         n = K.shape[0]
         dense = deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 else np.zeros(n, bool)
         self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
+        self.spd = None
+        self.refactor(K)
+
+    def refactor(self, K: sp.csc_matrix) -> "BorderedFactor":
+        K = sp.csc_matrix(K)
         A = K[self.s_idx][:, self.s_idx] if len(self.d_idx) else K
-        self.lu = sla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options={"SymmetricMode": True})
+        if self.spd is None:
+            self.spd = SPDFactor(A)
+        else:
+            self.spd.refactor(A)
         if len(self.d_idx):
             B = K[self.s_idx][:, self.d_idx].toarray()
             C = K[self.d_idx][:, self.d_idx].toarray()
-            self.AiB = self.lu.solve(B)
+            self.AiB = self.spd.solve(B)
             self.Sc = np.linalg.cholesky(C - B.T @ self.AiB)
             self.B = B
+        return self
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         if not len(self.d_idx):
-            return self.lu.solve(r)
-        y = self.lu.solve(r[self.s_idx])
+            return self.spd.solve(r)
+        y = self.spd.solve(r[self.s_idx])
         z = r[self.d_idx] - self.B.T @ y
         x2 = np.linalg.solve(self.Sc.T, np.linalg.solve(self.Sc, z))
         out = np.empty_like(r)
@@ -254,14 +266,19 @@ class IPMSolver:
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
     bounds so that the residual left at ``tol`` cannot put a block outside its bound.
+    ``start_shift``: the least eigenvalue the starting slacks are shifted up to (None: 1e-2 from
+    a warm iterate, which keeps it, 0.5 from a cold start; measured on the 4 752-tet bench
+    instance: cold 19 iterations with 0.5 against 33 with 1e-2, warm rounds 13-15 with 1e-2
+    against 18 with 0.5).
     """
 
     name = "ipm"
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
-                 threads: int | None = None):
+                 threads: int | None = None, start_shift: float | None = None):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
+        self.start_shift = start_shift
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
@@ -271,10 +288,10 @@ class IPMSolver:
         from threadpoolctl import threadpool_limits
 
         before = numba.get_num_threads()
-        want = self.threads if self.threads is not None else (1 if problem.m < 20000 else before)
+        want = self.threads if self.threads is not None else (1 if problem.m < 10000 else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
-            with threadpool_limits(limits=1, user_api="blas"):
+            with threadpool_limits(limits={"libscipy_openblas": 1}):
                 return self._solve(problem, warm)
         finally:
             numba.set_num_threads(before)
@@ -283,6 +300,7 @@ class IPMSolver:
         t0 = time.perf_counter()
         N = problem.N
         x_ref = reference_point(problem, warm)
+        warm_x = x_ref is not None
         if x_ref is None:
             x_ref = np.zeros(N)
         # ---- equalities: only selections (hard handles) are eliminated
@@ -313,23 +331,33 @@ class IPMSolver:
         # blocks below a floor are shifted up to it; the floor grows with the worst violation
         # (CVXOPT shifts every slack by 1 + the violation; a per-block shift keeps a warm start)
         lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
-        floor = max(1e-2, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
+        shift = self.start_shift if self.start_shift is not None else (1e-2 if warm_x else 0.5)
+        floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
         S = [s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p) for s, l, g in zip(S, lmins, groups)]
-        # duals on the central path of the start, Y = μ0 S⁻¹ (so S Y = μ0 I in every block), with
-        # μ0 balancing the dual residual against the objective: a bound variable shared by
-        # every block (the bsi scale) sees the sum of all of them
+        # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
         Y = [np.linalg.inv(s) for s in S]
         s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
         y_in = 1.0 / s_in
-        adj = np.zeros(N)
-        for g, y in zip(groups, Y):
-            adj -= g.adjoint(y)
+        # one dual scale per group (upper LMIs, lower LMIs, linear rows), fitted by bounded least
+        # squares to the stationarity residual P d + q − Σ adj(Y): a bound variable shared by
+        # every block (the bsi scale s) sees the sum of all blocks of a group, so one scale for
+        # all groups leaves a dual residual of the order of the number of tets on it
+        cols_ = [-g.adjoint(y)[free] for g, y in zip(groups, Y)]
         if Ain is not None:
-            adj += Ain.T @ y_in
-        mu0 = self.dual_scale * max(1.0, np.abs(q[free]).max(initial=0.0)) / max(np.abs(adj[free]).max(initial=0.0), 1e-300)
-        mu0 = float(np.clip(mu0, self.mu_min, 1e2))
-        Y = [mu0 * y for y in Y]
-        y_in = mu0 * y_in
+            cols_.append((Ain.T @ y_in)[free])
+        A_ = np.column_stack(cols_)
+        cn = np.maximum(np.linalg.norm(A_, axis=0), 1e-300)
+        lo = self.mu_min * np.ones(A_.shape[1])
+        from scipy.optimize import lsq_linear
+        rhs0 = -(P @ d + q)[free]
+        sol = lsq_linear(A_ / cn, rhs0, bounds=(lo * cn, 1e2 * cn), method="bvls")
+        mus = np.clip(sol.x / cn, self.mu_min, 1e2) * self.dual_scale
+        Y = [m_ * y for m_, y in zip(mus, Y)]
+        if Ain is not None:
+            y_in = mus[-1] * y_in
+        mu0 = float(mus.max())
+        if self.verbose:
+            print(f"ipm start mus {mus} floor {floor:.2e} |q| {np.abs(q[free]).max():.2e}")
         hscale = max(1.0, max((np.abs(g.z0).max() for g in groups), default=0.0),
                      np.abs(hin).max(initial=0.0))
         qscale = max(1.0, np.abs(q[free]).max(initial=0.0))
@@ -377,7 +405,7 @@ class IPMSolver:
                                (y_in / s_in) if Ain is not None else None, reg)
             Kf = Kfull if all_free else sp.csc_matrix(Kfull[free][:, free])
             try:
-                lu = BorderedFactor(Kf)
+                lu = BorderedFactor(Kf) if lu is None else lu.refactor(Kf)
             except (RuntimeError, np.linalg.LinAlgError):
                 status = "numerical"
                 break
@@ -440,6 +468,8 @@ class IPMSolver:
             ds_c_in = -lam_in ** 2 - aff[7] * aff[8] + sigma * mu
             dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti = direction(ds_c, ds_c_in)
             alpha = min(1.0, self.step * max_alpha(dSt, dYt, sti, zti))
+            if self.verbose:
+                print(f"    a_aff {a_aff:.3f} sigma {sigma:.3e} alpha {alpha:.3f} mu {mu:.2e}")
             d = d + alpha * dd
             S = [_sym(s + alpha * ds) for s, ds in zip(S, dS)]
             Y = [_sym(y + alpha * dy) for y, dy in zip(Y, dY)]
@@ -460,4 +490,5 @@ class IPMSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
-                                "warm": {"x": x.copy()}, "residuals": history[-1]})
+                                "warm": {"x": x.copy()}, "residuals": history[-1],
+                                "factor": lu.spd.backend if lu is not None else None})

@@ -163,37 +163,6 @@ def gram(Rinv):
 
 
 @njit(parallel=True, cache=True)
-def schur_blocks(rows, cols, vals, shared, G):
-    """H (k, nz, nz) with H_ab = tr(C_a G C_b G) = Σ C_a[i,j] C_b[u,v] G[j,u] G[v,i].
-
-    C_a is given by its nonzeros: ``rows, cols (nz, t)`` (−1 pads) and ``vals (1 or k, nz, t)``.
-    """
-    k, p, _ = G.shape
-    nz, t = rows.shape
-    H = np.empty((k, nz, nz))
-    stride = 0 if shared else 1
-    for i in prange(k):
-        ci = i * stride
-        for a in range(nz):
-            for b in range(a, nz):
-                s = 0.0
-                for e in range(t):
-                    r1 = rows[a, e]
-                    if r1 < 0:
-                        break
-                    c1 = cols[a, e]
-                    v1 = vals[ci, a, e]
-                    for f in range(t):
-                        r2 = rows[b, f]
-                        if r2 < 0:
-                            break
-                        s += v1 * vals[ci, b, f] * G[i, c1, r2] * G[i, cols[b, f], r1]
-                H[i, a, b] = s
-                H[i, b, a] = s
-    return H
-
-
-@njit(parallel=True, cache=True)
 def congruence(A, X, transpose_first):
     """Aᵀ X A per block when ``transpose_first`` else A X Aᵀ (A, X (k, p, p))."""
     k, p, _ = A.shape
@@ -241,3 +210,52 @@ def min_scaled_eig(lam, D):
         _jacobi(E, V, w)
         out[i] = w.min()
     return out.min() if k else 0.0
+
+
+@njit(parallel=True, cache=True)
+def local_schur(rows, cols, vals, shared, G, E):
+    """Eᵢᵀ Hᵢ Eᵢ per block (k, nl, nl): the block's contribution to the reduced Newton matrix
+    over its nl local unknowns (``E (k, nz, nl)``: its rows of Z), with
+    (Hᵢ)_ab = tr(C_a G C_b G) = Σ C_a[r,c] C_b[u,v] G[c,u] G[v,r] (G = W_nt⁻¹, (k, p, p)).
+
+    C_a is given by its nonzeros: ``rows, cols (nz, t)`` (−1 pads) and ``vals (1 or k, nz, t)``.
+    """
+    k, p, _ = G.shape
+    nz, t = rows.shape
+    nl = E.shape[2]
+    out = np.empty((k, nl, nl))
+    stride = 0 if shared else 1
+    for i in prange(k):
+        ci = i * stride
+        H = np.empty((nz, nz))
+        for a in range(nz):
+            for b in range(a, nz):
+                s = 0.0
+                for e in range(t):
+                    r1 = rows[a, e]
+                    if r1 < 0:
+                        break
+                    c1 = cols[a, e]
+                    v1 = vals[ci, a, e]
+                    for f in range(t):
+                        r2 = rows[b, f]
+                        if r2 < 0:
+                            break
+                        s += v1 * vals[ci, b, f] * G[i, c1, r2] * G[i, cols[b, f], r1]
+                H[a, b] = s
+                H[b, a] = s
+        HE = np.zeros((nz, nl))
+        for a in range(nz):
+            for c in range(nl):
+                acc = 0.0
+                for b in range(nz):
+                    acc += H[a, b] * E[i, b, c]
+                HE[a, c] = acc
+        for c in range(nl):
+            for d in range(c, nl):
+                acc = 0.0
+                for a in range(nz):
+                    acc += E[i, a, c] * HE[a, d]
+                out[i, c, d] = acc
+                out[i, d, c] = acc
+    return out

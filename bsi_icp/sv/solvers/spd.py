@@ -1,0 +1,83 @@
+"""Sparse symmetric positive definite factorizations with the symbolic analysis done once.
+
+The interior point's Newton matrix K (N×N, the cage's vertex adjacency) keeps its pattern for a
+whole solve and changes its values every iteration. CHOLMOD's supernodal Cholesky (through
+scikit-sparse, with an optimized BLAS) analyses the pattern once (fill-reducing ordering and
+supernodes) and refactors the values in dense BLAS-3 kernels; on a 17 010-tet cage (10 800
+unknowns, 5.0 M nonzeros in L) one refactorization takes 0.16-0.19 s on this 2-core machine,
+against 0.9 s for SuperLU in symmetric mode. SuperLU is the fallback when scikit-sparse is not
+installed (it is the optional extra ``fast``).
+
+    f = SPDFactor(K)          # analyse and factor
+    f.refactor(K2)            # same pattern, new values
+    y = f.solve(r)            # K2 y = r,  r (N,) or (N, k)
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+try:  # optional: the extra ``fast`` (needs SuiteSparse's CHOLMOD; see scripts/setup_system.sh)
+    from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, analyze
+    from sksparse.cholmod import CholmodWarning
+except ImportError:  # pragma: no cover - exercised where scikit-sparse is absent
+    analyze = None
+    CholmodError = CholmodNotPositiveDefiniteError = CholmodWarning = RuntimeError
+
+BACKEND = "cholmod" if analyze is not None else "superlu"
+
+
+class NotPositiveDefinite(np.linalg.LinAlgError):
+    """The matrix handed to :class:`SPDFactor` is not (numerically) positive definite."""
+
+
+class SPDFactor:
+    """Cholesky K = LLᵀ (CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
+
+    ``backend``: "cholmod", "superlu" or None (CHOLMOD when installed)."""
+
+    def __init__(self, K: sp.spmatrix, backend: str | None = None):
+        self.backend = backend or BACKEND
+        if self.backend == "cholmod" and analyze is None:
+            raise ImportError("scikit-sparse is not installed: pip install 'bsi-icp[fast]'")
+        self._chol = None
+        K = sp.csc_matrix(K)
+        if self.backend == "cholmod":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CholmodWarning)
+                self._chol = analyze(K, mode="supernodal", ordering_method="amd")
+        self.refactor(K)
+
+    def refactor(self, K: sp.spmatrix) -> "SPDFactor":
+        """Factor new values on the pattern of the matrix this factor was made with."""
+        K = sp.csc_matrix(K)
+        if self.backend == "cholmod":
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error", CholmodWarning)  # CHOLMOD warns on a zero pivot
+                    self._chol.cholesky_inplace(K)
+            except (CholmodNotPositiveDefiniteError, CholmodWarning, CholmodError) as e:
+                raise NotPositiveDefinite(str(e)) from e
+        else:
+            try:
+                self._lu = sla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                    options={"SymmetricMode": True})
+            except RuntimeError as e:  # "Factor is exactly singular"
+                raise NotPositiveDefinite(str(e)) from e
+        return self
+
+    def solve(self, r: np.ndarray) -> np.ndarray:
+        if self.backend == "cholmod":
+            return self._chol(r)
+        return self._lu.solve(r)
+
+    @property
+    def nnz(self) -> int:
+        """Nonzeros of the factor(s): L for Cholesky, L + U for LU."""
+        if self.backend == "cholmod":
+            return int(self._chol.L().nnz)
+        return int(self._lu.L.nnz + self._lu.U.nnz)

@@ -1,0 +1,45 @@
+"""SPDFactor: CHOLMOD and SuperLU solve the same systems; refactor keeps the pattern; a
+matrix that is not positive definite raises NotPositiveDefinite."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from bsi_icp.sv.solvers import spd
+from bsi_icp.sv.solvers.spd import NotPositiveDefinite, SPDFactor
+
+BACKENDS = ["superlu"] + (["cholmod"] if spd.analyze is not None else [])
+
+
+def _laplacian_3d(n: int, shift: float) -> sp.csc_matrix:
+    I = sp.identity(n)
+    T = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    L = sp.kron(sp.kron(T, I), I) + sp.kron(sp.kron(I, T), I) + sp.kron(sp.kron(I, I), T)
+    return sp.csc_matrix(L + shift * sp.identity(n ** 3))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_solves_and_refactors_on_the_same_pattern(backend):
+    rng = np.random.default_rng(0)
+    K1, K2 = _laplacian_3d(8, 0.1), _laplacian_3d(8, 2.0)
+    b = rng.standard_normal((K1.shape[0], 3))
+    f = SPDFactor(K1, backend=backend)
+    assert np.abs(K1 @ f.solve(b) - b).max() < 1e-9
+    f.refactor(K2)
+    assert np.abs(K2 @ f.solve(b[:, 0]) - b[:, 0]).max() < 1e-9
+    assert f.nnz >= K1.shape[0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_indefinite_matrix_raises(backend):
+    K = _laplacian_3d(5, -3.0)  # eigenvalues of the shifted Laplacian go below zero
+    if backend == "superlu":
+        K = sp.csc_matrix(K * 0.0)  # LU factors indefinite matrices; a singular one fails
+    with pytest.raises(NotPositiveDefinite):
+        SPDFactor(K, backend=backend)
+
+
+@pytest.mark.skipif(spd.analyze is None, reason="scikit-sparse (extra 'fast') not installed")
+def test_cholmod_is_the_default_when_installed():
+    assert spd.BACKEND == "cholmod"
+    assert SPDFactor(_laplacian_3d(4, 1.0)).backend == "cholmod"
