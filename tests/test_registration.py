@@ -11,7 +11,7 @@ from bsi_icp.mesh.io import save_surface
 from bsi_icp.mesh.shapes import demo_pair
 from bsi_icp.registration.api import register
 
-FAST = {"align": "none", "cage_tets": 400, "iterations": 8, "rounds": 2, "k_max": 1.3, "delta": 0.1,
+FAST = {"align": "none", "cage": "enclosing", "cage_tets": 400, "iterations": 8, "rounds": 2, "k_max": 1.3, "delta": 0.1,
         "hks_eigenpairs": 20, "hks_times": 8, "solver": "clarabel"}
 
 
@@ -82,3 +82,22 @@ def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
     np.testing.assert_array_equal(again[0].cage_T, first.cage_T)
     np.testing.assert_array_equal(again[0].deformed_V, again[1].deformed_V)
     np.testing.assert_array_equal(again[0].cage_U, again[1].cage_U)
+
+
+def test_auto_cage_is_interior_for_a_watertight_source_and_enclosing_for_an_open_one(pair):
+    from bsi_icp.mesh import cage as cage_mod
+    from bsi_icp.mesh.io import load_surface
+    from bsi_icp.registration.api import _build_cage
+    from bsi_icp.registration.config import RegistrationConfig
+
+    S = load_surface(pair[0])
+    cfg = RegistrationConfig(cage="auto", cage_tets=300)
+    CV, CT, kind = _build_cage(cage_mod, S.V, S.F, cfg)
+    assert kind == "interior" and len(CT) > 0
+    # an interior cage lies inside the surface up to fTetWild's envelope (an enclosing one grows
+    # the box by at least 2 × the margin, 0.04 of the diagonal)
+    diag = np.linalg.norm(np.ptp(S.V, axis=0))
+    assert np.all(np.ptp(CV, axis=0) <= np.ptp(S.V, axis=0) + 0.01 * diag)
+    keep = S.V[S.F].mean(axis=1)[:, 2] < np.median(S.V[:, 2])  # drop the top half: open
+    _, _, kind = _build_cage(cage_mod, S.V, S.F[keep], cfg)
+    assert kind == "enclosing"

@@ -117,13 +117,18 @@ def _voxel_enclosing(V, F, target_tets, margin):
 
 
 # ----------------------------------------------------------------------- tetwild cages
+# fTetWild's tets come out smaller than its ideal edge length: regular tets of edge L would
+# number vol·6√2/L³, and it makes about 2.4 times that (human test_source, 3 000 tets wanted)
+_TETWILD_EDGE = 2.4 ** (1 / 3)
+
+
 def _tetwild(V, F, target_tets, epsilon=1e-3, tries=3):
     """pytetwild with the edge length adjusted until the tet count is within 30% of target."""
     import pytetwild
 
     diag = _diag(V)
     vol = abs(_closed_volume(V, F))
-    L = (vol * 6 * np.sqrt(2) / target_tets) ** (1 / 3) if vol > 0 else 0.1 * diag
+    L = _TETWILD_EDGE * (vol * 6 * np.sqrt(2) / target_tets) ** (1 / 3) if vol > 0 else 0.1 * diag
     best = None
     for _ in range(tries):
         TV, TT = _quiet_tetwild(pytetwild, V, F, L, epsilon)
@@ -148,8 +153,12 @@ def _quiet_tetwild(pytetwild, V, F, L, epsilon):
     junk = Path("__tracked_surface.stl")
     existed = junk.exists()
     try:
+        # the optimization stops at a conformal AMIPS energy of 30 (fTetWild's default 10) and
+        # after 20 passes (default 80): a cage needs valid, not optimal, tets; on the human
+        # test surface this takes 1.8 s instead of 4.1 s per call
         return pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_abs=float(L),
-                                        epsilon=epsilon, num_threads=1, quiet=True)
+                                        epsilon=epsilon, num_threads=1, quiet=True,
+                                        stop_energy=30.0, num_opt_iter=20)
     finally:
         if not existed:
             junk.unlink(missing_ok=True)

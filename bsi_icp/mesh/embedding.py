@@ -39,7 +39,10 @@ def locate(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10,
     barycentrics ``bary (n, 4)`` in it. A point counts as inside when every barycentric is
     ≥ −tol (pass a negative tol to ask for strictly inside). Candidates are the tets with the
     nearest centroids (8, then 32, 128, ..., finally all), among which the one with the
-    largest smallest barycentric is kept."""
+    largest smallest barycentric is kept. Points that the first candidates miss are tested
+    against the cage's boundary surface first (ray-cast occupancy and distance, open3d), and
+    those clearly outside are not searched further: with an interior cage half the surface
+    lies outside, and searching all tets for each of them cost 19 s on the human test pair."""
     CV, CT, P = _check(CV, CT, P)
     m = len(CT)
     X = CV[CT]
@@ -70,8 +73,30 @@ def locate(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10,
         todo = todo[tet[todo] < 0]
         if kk == m:
             break
+        if kk == min(8, m) and len(todo):
+            todo = todo[~_clearly_outside(CV, CT, P[todo])]
         k *= 4
     return tet, bary
+
+
+def _clearly_outside(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, rel: float = 1e-6) -> np.ndarray:
+    """Mask of the points outside the cage's boundary surface by more than ``rel`` × its
+    bounding-box diagonal (ray-cast occupancy and distance, open3d)."""
+    import open3d as o3d
+
+    from ..sv.tetmesh import boundary_faces
+
+    F = boundary_faces(CT)
+    origin = CV.mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((CV - origin).astype(np.float32)),
+                        o3d.core.Tensor(F.astype(np.uint32)))
+    Q = o3d.core.Tensor((P - origin).astype(np.float32))
+    inside = scene.compute_occupancy(Q).numpy() > 0.5
+    dist = scene.compute_distance(Q).numpy()
+    diag = float(np.linalg.norm(CV.max(axis=0) - CV.min(axis=0)))
+    # float32 ray casting: keep everything within a generous band of the boundary
+    return ~inside & (dist > max(rel, 1e-5) * diag)
 
 
 def barycentric_embedding(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10) -> sp.csr_matrix:

@@ -7,13 +7,14 @@ S and T → ICP loop (bsi-ICP or baseline) → metrics measured on the output �
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from .. import metrics
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError, InputError, MeshError
 from ..sv.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .icp import run_icp
@@ -47,6 +48,28 @@ def _surface(x, role: str):
         V, F = (np.asarray(a) for a in x)
         return Surface(V=V.astype(float), F=F.astype(np.int64), path=Path(f"<{role}>"))
     raise InputError(f"{role}: expected a path, a Surface or a (V, F) tuple, got {type(x).__name__}")
+
+
+def _build_cage(cage_mod, SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
+    """(CV, CT, kind) for ``cfg.cage``. "auto" takes the interior cage for a watertight source
+    (an articulated body: a cage filling the space between the legs keeps them together; human
+    test pair gt 0.0069 against 0.0102 enclosing) and the enclosing one for an open surface."""
+    kind = cfg.cage
+    if kind == "auto":
+        kind = "interior" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
+    if kind == "interior":
+        try:
+            CV, CT = cage_mod.interior_cage(SV, SF, target_tets=cfg.cage_tets, method=cfg.cage_method or "tetwild")
+            return CV, CT, kind
+        except MeshError as exc:
+            if cfg.cage != "auto":
+                raise
+            warnings.warn(f"interior cage failed ({exc}); using the enclosing cage")
+            kind = "enclosing"
+    if kind == "enclosing":
+        CV, CT = cage_mod.enclosing_cage(SV, SF, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed,
+                                         method=cfg.cage_method or "voxel")
+    return CV, CT, kind
 
 
 def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -86,10 +109,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
         CV, CT = load_tetmesh(cfg.cage_file)  # in the source's frame: aligned like the source
         CV = _apply(al.matrix, CV)
-    elif cfg.cage == "enclosing":
-        CV, CT = cage_mod.enclosing_cage(SV, S.F, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed)
+        cage_kind = "file"
     else:
-        CV, CT = cage_mod.interior_cage(SV, S.F, target_tets=cfg.cage_tets)
+        CV, CT, cage_kind = _build_cage(cage_mod, SV, S.F, cfg)
     cage = TetMesh(CV, CT)
     W = embedding.embed(cage.V, cage.T, SV)
     timings["cage"] = time.perf_counter() - t0
@@ -137,6 +159,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["lambda_r_final"] = float(state.lambda_r) if cfg.method == "baseline" else None
     summary["iterations"] = len(state.history)
     summary["cage_tets"] = int(cage.m)
+    summary["cage_kind"] = cage_kind
     summary["certificate"] = state.certificate
     if gt is not None:
         summary.update(metrics.ground_truth_error(deformed, gt))

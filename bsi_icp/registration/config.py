@@ -19,16 +19,19 @@ class RegistrationConfig(BaseModel):
     method: Literal["bsi", "baseline"] = "bsi"
     # --- pre-processing
     align: Literal["none", "similarity", "global"] = "similarity"
-    cage: Literal["enclosing", "interior"] = "enclosing"
+    cage: Literal["auto", "enclosing", "interior"] = Field(
+        "auto", description="auto: interior for a watertight source (articulated bodies), else enclosing")
     cage_tets: int = Field(3000, ge=50, le=500_000)
     cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
                                      "the cage instead of building one; a run's cage_source.vtu can be reused")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
+    cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
+        None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)
     hks_times: int = Field(16, ge=1)
     # --- ICP loop
     iterations: int = Field(30, ge=1)
-    rounds: int = Field(2, ge=1, description="Algorithm 2 rounds per ICP iteration")
+    rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
     tolerance: float = Field(1e-5, ge=0, description="stop when the fit improves by less (relative)")
     lambda_fit: float = Field(1.0, gt=0)
     lambda_smooth: float = Field(1e-4, ge=0, description="aaap weight")

@@ -153,7 +153,12 @@ class Correspondences:
     def quadratic(self, W: sp.spmatrix) -> Quadratic:
         """f_fit² as a Quadratic over U.ravel() (3 n_cage unknowns, row-major U)."""
         M, R, w = self.rows(W)
-        return Quadratic.least_squares(sp.kron(M, sp.identity(3), format="csr"), R.ravel(), np.repeat(w, 3))
+        # the same weight for x, y and z: P = 2 (MᵀWM) ⊗ I₃ and q = −2 vec(MᵀWR), formed on the
+        # n_cage scale (the 3×-larger M ⊗ I₃ product cost 2.2 s of a 30 s registration)
+        WM = sp.diags(w) @ M
+        MtWM = sp.csr_matrix(M.T @ WM)
+        return Quadratic(sp.kron(2.0 * MtWM, sp.identity(3), format="csr"), -2.0 * (WM.T @ R).ravel(),
+                         float(np.sum(w * np.sum(R * R, axis=1))))
 
     def energy(self, deformed_V: np.ndarray) -> float:
         """f_fit² at deformed source vertices ``(n_S, 3)`` (the pairs held fixed)."""

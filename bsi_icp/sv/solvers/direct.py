@@ -81,7 +81,16 @@ def qp_minimizer(problem: StepProblem, reg: float = 1e-13) -> np.ndarray:
     ridge = reg * scale
     K = P + sp.diags(np.where(d == 0, scale, ridge))
     rhs = -np.asarray(problem.q, dtype=float)
-    if problem.Aeq is not None and problem.Aeq.shape[0]:
+    if problem.Aeq is None or not problem.Aeq.shape[0]:
+        from .spd import NotPositiveDefinite, SPDFactor
+
+        try:  # P ⪰ 0 plus the ridge: Cholesky (CHOLMOD where installed)
+            x = SPDFactor(K).solve(rhs)
+            if np.all(np.isfinite(x)):
+                return x
+        except NotPositiveDefinite:
+            pass
+    else:
         E = sp.csc_matrix(problem.Aeq)
         K = sp.bmat([[K, E.T], [E, -ridge * sp.eye(E.shape[0])]], format="csc")
         rhs = np.r_[rhs, problem.beq]

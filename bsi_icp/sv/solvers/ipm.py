@@ -126,11 +126,22 @@ class _Assembler:
     """K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain on a pattern fixed once (CSC data by bincount)."""
 
     def __init__(self, P: sp.csr_matrix, groups: list, Ain: sp.csr_matrix | None, N: int):
-        rows, cols = [P.tocoo().row, ], [P.tocoo().col, ]
+        Pc = P.tocoo()
+        keys = [Pc.col.astype(np.int64) * N + Pc.row]
+        # groups over the same blocks (the upper and lower LMIs of one working set) share
+        # their local column lists, hence their keys: computed once
+        g_key = []
         for g in groups:
+            same = next((j for j, h in enumerate(groups[:len(g_key)]) if h.cols.shape == g.cols.shape
+                         and np.array_equal(h.cols, g.cols)), None)
+            if same is not None:
+                g_key.append(g_key[same])
+                continue
             r = np.repeat(g.cols, g.nl, axis=1).ravel()
             c = np.tile(g.cols, (1, g.nl)).ravel()
-            rows.append(r), cols.append(c)
+            g_key.append(len(keys))
+            keys.append(c.astype(np.int64) * N + r)
+        self.Ain = Ain
         if Ain is not None:
             # Ainᵀ D Ain = Σ_r D_r a_r a_rᵀ: every (i, j) pair of a row's nonzeros, with its row
             A = sp.csr_matrix(Ain)
@@ -139,22 +150,22 @@ class _Assembler:
             pi = np.repeat(np.arange(A.nnz), rep)
             pj = A.indptr[rid[pi]] + np.arange(len(pi)) - np.repeat(np.cumsum(rep) - rep, rep)
             self.in_row, self.in_coef = rid[pi], A.data[pi] * A.data[pj]
-            rows.append(A.indices[pi]), cols.append(A.indices[pj])
-        rows.append(np.arange(N)), cols.append(np.arange(N))  # the diagonal (regularization)
-        keys = [np.asarray(c, np.int64) * N + np.asarray(r, np.int64) for r, c in zip(rows, cols)]
-        uk = np.unique(np.concatenate(keys))
+            in_key = len(keys)
+            keys.append(A.indices[pj].astype(np.int64) * N + A.indices[pi])
+        keys.append(np.arange(N, dtype=np.int64) * (N + 1))  # the diagonal (regularization)
+        # one sort: the pattern (CSC order, col·N + row) and every key's position in it
+        uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
+        bounds = np.cumsum([0] + [len(k_) for k_ in keys])
+        pos = [inv[bounds[i]:bounds[i + 1]] for i in range(len(keys))]
         self.N, self.nnz = N, len(uk)
         colidx, rowidx = uk // N, uk % N
         self.indices = rowidx.astype(np.int32)
         self.indptr = np.r_[0, np.cumsum(np.bincount(colidx, minlength=N))].astype(np.int32)
-        Pc = P.tocoo()
-        self.P_pos = np.searchsorted(uk, Pc.col.astype(np.int64) * N + Pc.row)
-        self.P_val = Pc.data
-        self.g_pos = [np.searchsorted(uk, k_) for k_ in keys[1:1 + len(groups)]]
-        self.Ain = Ain
+        self.P_pos, self.P_val = pos[0], Pc.data
+        self.g_pos = [pos[j] for j in g_key]
         if Ain is not None:
-            self.in_pos = np.searchsorted(uk, keys[1 + len(groups)])
-        self.diag_pos = np.searchsorted(uk, np.arange(N, dtype=np.int64) * (N + 1))
+            self.in_pos = pos[in_key]
+        self.diag_pos = pos[-1]
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
         data = np.bincount(self.P_pos, self.P_val, minlength=self.nnz).astype(float, copy=False)
