@@ -2,11 +2,12 @@
 
 For each size: a registration-like objective (soft pulls of a random 20 % of the vertices
 toward a smoothly bent and locally stretched target, plus aaap) over bsi(k=1.5);
-(a) one cold round with clarabel and with admm, (b) 5 Algorithm 2 rounds (max_rounds=5, eps=0)
-warm-started. Prints the objective gap to clarabel, the certified worst violation, min det,
-times, peak resident memory of the process so far (ru_maxrss; tracemalloc slows numpy-heavy
-code several-fold, so it is not used) and the ratio
-clarabel/admm measured in the same run. Prints numbers, not verdicts.
+(a) one cold round with clarabel and with each fast backend (--fast; default active and ipm),
+(b) 5 Algorithm 2 rounds (max_rounds=5, eps=0) warm-started. Prints the objective gap to
+clarabel, the certified worst violation, min det, times, peak resident memory of the process so
+far (ru_maxrss; tracemalloc slows numpy-heavy code several-fold, so it is not used), the sparse
+factorization used (cholmod or superlu) and the ratio clarabel/fast measured in the same run.
+Prints numbers, not verdicts.
 
     python scripts/bench_solvers.py --sizes 1000 4000 16000 64000 --clarabel-max 16000
 """
@@ -24,7 +25,7 @@ from bsi_icp.sv import energies
 from bsi_icp.sv.algorithm import algorithm2
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.problem import build
-from bsi_icp.sv.solvers import get_solver
+from bsi_icp.sv.solvers import get_solver, spd
 from bsi_icp.sv.spaces import Space
 from bsi_icp.sv.step import Quadratic
 from bsi_icp.sv.tetmesh import TetMesh
@@ -65,8 +66,8 @@ def main():
     ap.add_argument("--clarabel-max", type=int, default=16000,
                     help="skip clarabel above this many tets (it takes > 10 min per round at 64k)")
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--fast", nargs="+", default=["active", "admm"],
-                    help="backends compared with clarabel (active: exact working set; admm)")
+    ap.add_argument("--fast", nargs="+", default=["active", "ipm"],
+                    help="backends compared with clarabel (active: the default, ipm on a working set; ipm; admm)")
     args = ap.parse_args()
     print(f"{'tets':>6} {'case':<12} {'solver':<9} {'obj':>14} {'gap':>9} {'worst':>8} {'min det':>8} "
           f"{'time s':>8} {'peak MB':>8} {'ratio':>6}", flush=True)
@@ -93,7 +94,8 @@ def main():
             print(f"{mesh.m:6d} {'cold':<12} {fast:<9} {ra.objective:14.8g} {gap:9.1e} "
                   f"{ra.info['worst_violation']:8.1e} {ra.info['min_det']:8.3f} {ta:8.2f} {ma:8.0f} "
                   f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.info['certified']} "
-                  f"fallback={ra.info.get('fallback')} active={ra.info.get('active')}", flush=True)
+                  f"fallback={ra.info.get('fallback')} active={ra.info.get('active')} "
+                  f"factor={ra.info.get('factor', spd.BACKEND)}", flush=True)
         if not with_cl:
             print(f"{mesh.m:6d} clarabel skipped (> --clarabel-max {args.clarabel_max}: it does not finish "
                   "a round in 10 min at this size)", flush=True)
