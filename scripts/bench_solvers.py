@@ -9,7 +9,7 @@ far (ru_maxrss; tracemalloc slows numpy-heavy code several-fold, so it is not us
 factorization used (cholmod or superlu) and the ratio clarabel/fast measured in the same run.
 Prints numbers, not verdicts.
 
-    python scripts/bench_solvers.py --sizes 1000 4000 16000 64000 --clarabel-max 16000
+    python scripts/bench_solvers.py --sizes 1000 4000 16000 64000   (clarabel skipped above 20 000 tets)
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def timed(fn):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 4000, 16000, 64000])
-    ap.add_argument("--clarabel-max", type=int, default=16000,
+    ap.add_argument("--clarabel-max", type=int, default=20000,
                     help="skip clarabel above this many tets (it takes > 10 min per round at 64k)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--fast", nargs="+", default=["active", "ipm"],

@@ -428,10 +428,9 @@ class IPMSolver:
                 rhs = -rx.copy()
                 X = []
                 for g, (Rinv, lam, G), ds, r in zip(groups, scal, ds_blocks, rz):
-                    Xb = 2.0 * ds / (lam[:, :, None] + lam[:, None, :])           # λ ⋄ ds
-                    t1 = kern.congruence(Rinv, Xb, True)                          # W⁻¹(λ⋄ds)
-                    t2 = kern.congruence(G, np.ascontiguousarray(r), True)        # (WᵀW)⁻¹ r_z
-                    rhs += g.adjoint(t1 + t2)
+                    # X = λ ⋄ ds, W⁻¹(λ⋄ds) + (WᵀW)⁻¹ r_z
+                    Xb, Ub = kern.direction_rhs(Rinv, lam, G, np.ascontiguousarray(ds), np.ascontiguousarray(r))
+                    rhs += g.adjoint(Ub)
                     X.append(Xb)
                 if Ain is not None:
                     Xin = ds_in / lam_in
@@ -440,10 +439,9 @@ class IPMSolver:
                 dd[free] = lu.solve(rhs[free])
                 dS, dY, dSt, dYt = [], [], [], []
                 for g, (Rinv, lam, G), Xb, r in zip(groups, scal, X, rz):
-                    dSb = _sym(-r + g.M(dd, affine=False))
-                    st = _sym(kern.congruence(Rinv, dSb, False))                  # W⁻ᵀΔs
-                    zt = Xb - st                                                  # WΔz
-                    dYb = _sym(kern.congruence(Rinv, np.ascontiguousarray(zt), True))  # W⁻¹(·)
+                    # ΔS, ΔY and the scaled W⁻ᵀΔs, WΔz
+                    dSb, dYb, st, zt = kern.direction_blocks(Rinv, Xb, np.ascontiguousarray(r),
+                                                             np.ascontiguousarray(g.M(dd, affine=False)))
                     dS.append(dSb), dY.append(dYb), dSt.append(st), dYt.append(zt)
                 if Ain is not None:
                     dsi = -rz_in - Ain @ dd

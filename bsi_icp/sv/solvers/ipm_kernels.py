@@ -259,3 +259,88 @@ def local_schur(rows, cols, vals, shared, G, E):
                 out[i, c, d] = acc
                 out[i, d, c] = acc
     return out
+
+
+@njit(parallel=True, cache=True)
+def direction_rhs(Rinv, lam, G, ds, r):
+    """The block part of the Newton right-hand side, fused: X = λ ⋄ ds (X_ab = 2 ds_ab /
+    (λ_a + λ_b)) and U = Rinvᵀ X Rinv + Gᵀ r G (= W⁻¹(λ⋄ds) + (WᵀW)⁻¹ r_z), each (k, p, p)."""
+    k, p, _ = Rinv.shape
+    X = np.empty((k, p, p))
+    U = np.empty((k, p, p))
+    for i in prange(k):
+        T = np.empty((p, p))
+        T2 = np.empty((p, p))
+        for a in range(p):
+            for b in range(p):
+                X[i, a, b] = 2.0 * ds[i, a, b] / (lam[i, a] + lam[i, b])
+        for a in range(p):          # T = Rinvᵀ X,  T2 = Gᵀ r
+            for b in range(p):
+                acc = 0.0
+                acc2 = 0.0
+                for t in range(p):
+                    acc += Rinv[i, t, a] * X[i, t, b]
+                    acc2 += G[i, t, a] * r[i, t, b]
+                T[a, b] = acc
+                T2[a, b] = acc2
+        for a in range(p):
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += T[a, t] * Rinv[i, t, b] + T2[a, t] * G[i, t, b]
+                U[i, a, b] = acc
+    return X, U
+
+
+@njit(parallel=True, cache=True)
+def direction_blocks(Rinv, X, r, Mdd):
+    """The block part of a Newton step from Δx, fused: ΔS = sym(−r + M_lin(Δx)), the scaled
+    s̃ = sym(Rinv ΔS Rinvᵀ) (W⁻ᵀΔs), z̃ = X − s̃ (WΔz) and ΔY = sym(Rinvᵀ z̃ Rinv) (k, p, p)."""
+    k, p, _ = Rinv.shape
+    dS = np.empty((k, p, p))
+    dY = np.empty((k, p, p))
+    st = np.empty((k, p, p))
+    zt = np.empty((k, p, p))
+    for i in prange(k):
+        T = np.empty((p, p))
+        for a in range(p):
+            for b in range(a, p):
+                v = -0.5 * (r[i, a, b] + r[i, b, a]) + 0.5 * (Mdd[i, a, b] + Mdd[i, b, a])
+                dS[i, a, b] = v
+                dS[i, b, a] = v
+        for a in range(p):          # T = Rinv ΔS
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += Rinv[i, a, t] * dS[i, t, b]
+                T[a, b] = acc
+        for a in range(p):          # s̃ = T Rinvᵀ (symmetric up to rounding: symmetrized)
+            for b in range(a, p):
+                acc = 0.0
+                acc2 = 0.0
+                for t in range(p):
+                    acc += T[a, t] * Rinv[i, b, t]
+                    acc2 += T[b, t] * Rinv[i, a, t]
+                v = 0.5 * (acc + acc2)
+                st[i, a, b] = v
+                st[i, b, a] = v
+        for a in range(p):
+            for b in range(p):
+                zt[i, a, b] = X[i, a, b] - st[i, a, b]
+        for a in range(p):          # T = Rinvᵀ z̃
+            for b in range(p):
+                acc = 0.0
+                for t in range(p):
+                    acc += Rinv[i, t, a] * zt[i, t, b]
+                T[a, b] = acc
+        for a in range(p):          # ΔY = sym(T Rinv)
+            for b in range(a, p):
+                acc = 0.0
+                acc2 = 0.0
+                for t in range(p):
+                    acc += T[a, t] * Rinv[i, t, b]
+                    acc2 += T[b, t] * Rinv[i, t, a]
+                v = 0.5 * (acc + acc2)
+                dY[i, a, b] = v
+                dY[i, b, a] = v
+    return dS, dY, st, zt
