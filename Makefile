@@ -17,7 +17,9 @@ $(VENV)/.installed: pyproject.toml
 	@$(MAKE) --no-print-directory system
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,peers,fast]'
+	$(BIN)/pip install -q -e '.[dev,peers,fast]' || { \
+	  echo "scikit-sparse (extra 'fast') did not build: installing without it (SuperLU fallback)" >&2; \
+	  $(BIN)/pip install -q -e '.[dev,peers]'; }
 	@touch $@
 
 demo: setup

@@ -77,7 +77,7 @@ class ActiveSetSolver:
 
     def __init__(self, inner: str = "ipm", margin: float = 1e-7, near: float = 1e-3,
                  cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, seed_slack: float = 1e-2,
-                 **inner_options):
+                 full_frac: float = 0.5, **inner_options):
         from . import get_solver
 
         self.inner = get_solver(inner, **inner_options)
@@ -87,6 +87,10 @@ class ActiveSetSolver:
         self.fallbacks = 0
         self.margin, self.near, self.cert_tol = margin, near, cert_tol
         self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
+        # a working set above this fraction of the blocks becomes all of them: the inner solve
+        # costs about the same (the factor is over every vertex either way), and a second
+        # relaxation for the violators left out is saved
+        self.full_frac = full_frac
 
     # ------------------------------------------------------------------ pieces
     def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
@@ -199,6 +203,8 @@ class ActiveSetSolver:
         tol = self.cert_tol
         x_prev = warm["x"] if isinstance(warm, dict) and len(warm.get("x", ())) == problem.N else None
         for outer in range(self.max_outer):
+            if keep.sum() > self.full_frac * m:
+                keep[:] = True
             if not keep.any() and self._qp_ok(problem, ecols):
                 from .direct import qp_minimizer
 
