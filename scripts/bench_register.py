@@ -28,7 +28,7 @@ def run_ours(src, tgt, overrides: dict):
     res = register(src, tgt, overrides, ground_truth="same-connectivity")
     wall = time.perf_counter() - t0
     m = res.metrics
-    return {"wall": wall, "gt_mean": m["gt_mean"], "fit_rms": m["fit_rms"],
+    return {"wall": wall, "gt_mean": m["gt_mean"], "fit_rms": m["fit_rms"], "result": res,
             "max_dist": m["scaled_isometric_max"], "flips": m["flipped"], "surface_flips": m["surface_flipped"],
             "stages": {k: res.timings.get(k, 0.0) for k in ("align", "cage", "hks", "matching", "solve", "total")},
             "k": m.get("k_final"), "cert": m.get("certificate", {})}
@@ -67,18 +67,27 @@ def main():
         return 0
     rows = {"bsi (default backend)": run_ours(src, tgt, {})}
     if not args.skip_exact:
-        rows[f"bsi ({args.exact}, exact)"] = run_ours(src, tgt, {"solver": args.exact})
+        # the default cage of this watertight source is fTetWild's, which is not deterministic:
+        # the exact backend runs on the cage the default run used (so it skips building one)
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            rows["bsi (default backend)"]["result"].save(tmp)
+            rows[f"bsi ({args.exact}, exact)"] = run_ours(src, tgt, {"solver": args.exact,
+                                                                    "cage_file": str(Path(tmp) / "cage_source.vtu")})
     if not args.skip_peer:
         rows["trimesh nricp_amberg"] = run_amberg(src, tgt)
-    print(f"\n{'method':26s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'surf flips':>11s}")
+    print(f"\n{'method':30s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'surf flips':>11s}")
     for name, r in rows.items():
         if "skipped" in r:
-            print(f"{name:26s}  skipped: {r['skipped']}")
+            print(f"{name:30s}  skipped: {r['skipped']}")
             continue
-        print(f"{name:26s}{r['wall']:9.1f}{r['gt_mean']:10.4f}{r['fit_rms']:10.4f}{r['max_dist']:10.3f}"
+        print(f"{name:30s}{r['wall']:9.1f}{r['gt_mean']:10.4f}{r['fit_rms']:10.4f}{r['max_dist']:10.3f}"
               f"{str(r['flips']):>7s}{r['surface_flips']:11d}")
     ours = rows["bsi (default backend)"]
-    print("\nstages of ours (s): " + ", ".join(f"{k} {v:.2f}" for k, v in ours["stages"].items()))
+    print(f"\ncage of ours: {ours['result'].metrics.get('cage_kind')}, {ours['result'].metrics.get('cage_tets')} tets; "
+          f"certificate: {ours['cert']}")
+    print("stages of ours (s): " + ", ".join(f"{k} {v:.2f}" for k, v in ours["stages"].items()))
     base = ours["wall"]
     for name, r in rows.items():
         if "wall" in r and name != "bsi (default backend)":

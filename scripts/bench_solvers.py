@@ -115,7 +115,7 @@ def main():
                       f"{g:9.1e} {wv:8.1e} {'':>8} {h['seconds']:8.2f} {'':>8} "
                       f"{'' if name == 'clarabel' else 'certified=' + str(h.get('certified'))}", flush=True)
             ratio = (seqs["clarabel"][1] / dt) if "clarabel" in seqs and name != "clarabel" else float("nan")
-            print(f"{mesh.m:6d} {'5 rounds':<12} {name:<9} {res.objective:14.8g} {'':>9} {'':>8} "
+            print(f"{mesh.m:6d} {str(args.rounds) + ' rounds':<12} {name:<9} {res.objective:14.8g} {'':>9} {'':>8} "
                   f"{res.problem.residuals(res.x)['min_det']:8.3f} {dt:8.2f} {mem:8.0f} {ratio:6.1f}", flush=True)
 
 

@@ -163,28 +163,6 @@ def gram(Rinv):
 
 
 @njit(parallel=True, cache=True)
-def congruence(A, X, transpose_first):
-    """Aᵀ X A per block when ``transpose_first`` else A X Aᵀ (A, X (k, p, p))."""
-    k, p, _ = A.shape
-    out = np.empty((k, p, p))
-    for i in prange(k):
-        T = np.empty((p, p))
-        for a in range(p):
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += (A[i, t, a] if transpose_first else A[i, a, t]) * X[i, t, b]
-                T[a, b] = acc
-        for a in range(p):
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += T[a, t] * (A[i, t, b] if transpose_first else A[i, b, t])
-                out[i, a, b] = acc
-    return out
-
-
-@njit(parallel=True, cache=True)
 def min_scaled_eig(lam, D):
     """min over blocks of λmin(diag(lam)^{-1/2} sym(D) diag(lam)^{-1/2})."""
     k, p, _ = D.shape
@@ -292,6 +270,27 @@ def direction_rhs(Rinv, lam, G, ds, r):
     return X, U
 
 
+@njit(cache=True, inline="always")
+def _sym_times(T, B, transpose, out):
+    """out = sym(T Bᵀ) if ``transpose`` else sym(T B), for p×p matrices (symmetric up to
+    rounding in exact arithmetic: the symmetrization removes the rounding)."""
+    p = T.shape[0]
+    for a in range(p):
+        for b in range(a, p):
+            acc = 0.0
+            acc2 = 0.0
+            for t in range(p):
+                if transpose:
+                    acc += T[a, t] * B[b, t]
+                    acc2 += T[b, t] * B[a, t]
+                else:
+                    acc += T[a, t] * B[t, b]
+                    acc2 += T[b, t] * B[t, a]
+            v = 0.5 * (acc + acc2)
+            out[a, b] = v
+            out[b, a] = v
+
+
 @njit(parallel=True, cache=True)
 def direction_blocks(Rinv, X, r, Mdd):
     """The block part of a Newton step from Δx, fused: ΔS = sym(−r + M_lin(Δx)), the scaled
@@ -314,16 +313,7 @@ def direction_blocks(Rinv, X, r, Mdd):
                 for t in range(p):
                     acc += Rinv[i, a, t] * dS[i, t, b]
                 T[a, b] = acc
-        for a in range(p):          # s̃ = T Rinvᵀ (symmetric up to rounding: symmetrized)
-            for b in range(a, p):
-                acc = 0.0
-                acc2 = 0.0
-                for t in range(p):
-                    acc += T[a, t] * Rinv[i, b, t]
-                    acc2 += T[b, t] * Rinv[i, a, t]
-                v = 0.5 * (acc + acc2)
-                st[i, a, b] = v
-                st[i, b, a] = v
+        _sym_times(T, Rinv[i], True, st[i])      # s̃ = sym(T Rinvᵀ)
         for a in range(p):
             for b in range(p):
                 zt[i, a, b] = X[i, a, b] - st[i, a, b]
@@ -333,14 +323,5 @@ def direction_blocks(Rinv, X, r, Mdd):
                 for t in range(p):
                     acc += Rinv[i, t, a] * zt[i, t, b]
                 T[a, b] = acc
-        for a in range(p):          # ΔY = sym(T Rinv)
-            for b in range(a, p):
-                acc = 0.0
-                acc2 = 0.0
-                for t in range(p):
-                    acc += T[a, t] * Rinv[i, t, b]
-                    acc2 += T[b, t] * Rinv[i, t, a]
-                v = 0.5 * (acc + acc2)
-                dY[i, a, b] = v
-                dY[i, b, a] = v
+        _sym_times(T, Rinv[i], False, dY[i])     # ΔY = sym(T Rinv)
     return dS, dY, st, zt
