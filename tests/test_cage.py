@@ -136,3 +136,29 @@ def test_locate_matches_brute_force():
         lam = np.c_[1 - lam.sum(1), lam]
         assert lam[tet[i]].min() >= -1e-10
         np.testing.assert_allclose(bary[i], lam[tet[i]], atol=1e-12)
+
+
+def test_locate_on_a_non_convex_cage_finds_points_near_the_boundary_and_skips_far_ones():
+    """An L-shaped cage: points outside (in the notch, far away) are not searched through all
+    tets (boundary pre-test) but points inside, on faces and in the notch's corner are found."""
+    CV, CT = box(4, 4, 1, size=(2.0, 2.0, 0.5))
+    cen = CV[CT].mean(axis=1)
+    CT = CT[~((cen[:, 0] > 1.0) & (cen[:, 1] > 1.0))]        # remove a quadrant: an L
+    used, inv = np.unique(CT, return_inverse=True)
+    CV, CT = CV[used], inv.reshape(-1, 4)
+    rng = np.random.default_rng(3)
+    inside = np.c_[rng.random(100) * 2.0, rng.random(100) * 1.0, rng.random(100) * 0.5]
+    on_face = np.c_[rng.random(20) * 2.0, np.zeros(20), rng.random(20) * 0.5]   # y = 0 face
+    notch = np.c_[1.2 + rng.random(30) * 0.7, 1.2 + rng.random(30) * 0.7, rng.random(30) * 0.5]
+    far = rng.random((30, 3)) * 3 + 5.0
+    P = np.vstack([inside, on_face, notch, far])
+    tet, bary = locate(CV, CT, P)
+    assert (tet[:120] >= 0).all() and bary[:120].min() >= -1e-10
+    assert (tet[120:] < 0).all()
+    # the result matches the exhaustive search (every tet tested) on every point
+    X = CV[CT]
+    D = (X[:, 1:] - X[:, :1]).transpose(0, 2, 1)
+    for i in range(len(P)):
+        lam = np.linalg.solve(D, (P[i] - X[:, 0])[:, :, None])[..., 0]
+        lam = np.c_[1 - lam.sum(1), lam]
+        assert (lam.min(axis=1).max() >= -1e-10) == (tet[i] >= 0)
