@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as sla
+from scipy.optimize import lsq_linear
 
 from ...errors import SolverError
 from .. import sets
@@ -357,16 +357,16 @@ class IPMSolver:
         if Ain is not None:
             cols_.append((Ain.T @ y_in)[free])
         A_ = np.column_stack(cols_)
-        cn = np.maximum(np.linalg.norm(A_, axis=0), 1e-300)
-        lo = self.mu_min * np.ones(A_.shape[1])
-        from scipy.optimize import lsq_linear
-        rhs0 = -(P @ d + q)[free]
-        sol = lsq_linear(A_ / cn, rhs0, bounds=(lo * cn, 1e2 * cn), method="bvls")
-        mus = np.clip(sol.x / cn, self.mu_min, 1e2) * self.dual_scale
+        lo, hi = self.mu_min, max(1e2, 10.0 * self.mu_min)
+        if len(free):
+            cn = np.maximum(np.linalg.norm(A_, axis=0), 1e-300)   # columns scaled to unit norm
+            sol = lsq_linear(A_ / cn, -(P @ d + q)[free], bounds=(lo * cn, hi * cn), method="bvls")
+            mus = np.clip(sol.x / cn, lo, hi) * self.dual_scale
+        else:
+            mus = np.full(A_.shape[1], lo * self.dual_scale)
         Y = [m_ * y for m_, y in zip(mus, Y)]
         if Ain is not None:
             y_in = mus[-1] * y_in
-        mu0 = float(mus.max())
         if self.verbose:
             print(f"ipm start mus {mus} floor {floor:.2e} |q| {np.abs(q[free]).max():.2e}")
         hscale = max(1.0, max((np.abs(g.z0).max() for g in groups), default=0.0),
