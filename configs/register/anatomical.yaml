@@ -9,7 +9,7 @@ cage: enclosing
 cage_tets: 6000
 cage_margin: 0.02
 iterations: 45
-rounds: 2
+rounds: 1                     # 2 rounds: the same fit (j02->j01 0.88% vs 0.87%) in 184 s vs 108 s
 k_max: 3.5
 delta: 0.1
 lambda_fit: 1.0
