@@ -139,8 +139,9 @@ def test_locate_matches_brute_force():
 
 
 def test_locate_on_a_non_convex_cage_finds_points_near_the_boundary_and_skips_far_ones():
-    """An L-shaped cage: points outside (in the notch, far away) are not searched through all
-    tets (boundary pre-test) but points inside, on faces and in the notch's corner are found."""
+    """An L-shaped cage: points inside it and on a boundary face are found; points in the
+    notch (inside the bounding box, outside the cage) and far away are not, and no point is
+    classified differently from the exhaustive search over every tet."""
     CV, CT = box(4, 4, 1, size=(2.0, 2.0, 0.5))
     cen = CV[CT].mean(axis=1)
     CT = CT[~((cen[:, 0] > 1.0) & (cen[:, 1] > 1.0))]        # remove a quadrant: an L
