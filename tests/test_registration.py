@@ -85,19 +85,18 @@ def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
 
 
 def test_auto_cage_is_interior_for_a_watertight_source_and_enclosing_for_an_open_one(pair):
-    from bsi_icp.mesh import cage as cage_mod
     from bsi_icp.mesh.io import load_surface
     from bsi_icp.registration.api import _build_cage
     from bsi_icp.registration.config import RegistrationConfig
 
     S = load_surface(pair[0])
     cfg = RegistrationConfig(cage="auto", cage_tets=300)
-    CV, CT, kind = _build_cage(cage_mod, S.V, S.F, cfg)
+    CV, CT, kind = _build_cage(S.V, S.F, cfg)
     assert kind == "interior" and len(CT) > 0
     # an interior cage lies inside the surface up to fTetWild's envelope (an enclosing one grows
     # the box by at least 2 × the margin, 0.04 of the diagonal)
     diag = np.linalg.norm(np.ptp(S.V, axis=0))
     assert np.all(np.ptp(CV, axis=0) <= np.ptp(S.V, axis=0) + 0.01 * diag)
     keep = S.V[S.F].mean(axis=1)[:, 2] < np.median(S.V[:, 2])  # drop the top half: open
-    _, _, kind = _build_cage(cage_mod, S.V, S.F[keep], cfg)
+    _, _, kind = _build_cage(S.V, S.F[keep], cfg)
     assert kind == "enclosing"

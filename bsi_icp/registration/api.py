@@ -50,10 +50,12 @@ def _surface(x, role: str):
     raise InputError(f"{role}: expected a path, a Surface or a (V, F) tuple, got {type(x).__name__}")
 
 
-def _build_cage(cage_mod, SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
+def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
     """(CV, CT, kind) for ``cfg.cage``. "auto" takes the interior cage for a watertight source
     (an articulated body: a cage filling the space between the legs keeps them together; human
     test pair gt 0.0069 against 0.0102 enclosing) and the enclosing one for an open surface."""
+    from ..mesh import cage as cage_mod
+
     kind = cfg.cage
     if kind == "auto":
         kind = "interior" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
@@ -84,7 +86,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     surface with the source's connectivity in the target's frame. Returns a
     :class:`RegistrationResult` whose metrics are measured on the output (design.md §5).
     """
-    from ..mesh import cage as cage_mod, embedding, hks as hks_mod
+    from ..mesh import embedding, hks as hks_mod
     from . import align as align_mod, correspondences as corr_mod
 
     cfg = _as_config(config)
@@ -111,7 +113,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         CV = _apply(al.matrix, CV)
         cage_kind = "file"
     else:
-        CV, CT, cage_kind = _build_cage(cage_mod, SV, S.F, cfg)
+        CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
     cage = TetMesh(CV, CT)
     W = embedding.embed(cage.V, cage.T, SV)
     timings["cage"] = time.perf_counter() - t0

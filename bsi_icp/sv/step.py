@@ -106,26 +106,45 @@ class StepProblem:
             changes["c"] = float(c)
         return dataclasses.replace(self, **changes)
 
-    def bound_gaps(self, x: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def block_measures(self, x: np.ndarray) -> dict:
+        """What the bounds are checked against, measured at x: ``smax`` σmax(A_j) on the upper
+        blocks (order of ``upper.idx``); ``lmin`` λmin(sym R_jᵀA_j), ``smin`` σmin(A_j) and
+        ``det`` det A_j on the lower ones (order of ``lower.idx``). One batched SVD covers both
+        kinds of block. Pass the result to :meth:`bound_gaps` and :meth:`residuals` to measure
+        once."""
+        A = self.blocks(x)
+        up = self.upper.idx if self.upper is not None else np.zeros(0, np.int64)
+        lo = self.lower.idx if self.lower is not None else np.zeros(0, np.int64)
+        both, inv = np.unique(np.concatenate([up, lo]), return_inverse=True)
+        sv = np.linalg.svd(A[both], compute_uv=False) if len(both) else np.zeros((0, A.shape[1]))
+        out = {"smax": sv[inv[:len(up)], 0]}
+        if len(lo):
+            Al = A[lo]
+            M = np.einsum("jca,jcb->jab", self.rotations()[lo], Al)
+            out["lmin"] = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
+            out["smin"] = sv[inv[len(up):], -1]
+            out["det"] = np.linalg.det(Al)
+        return out
+
+    def bound_gaps(self, x: np.ndarray, measures: dict | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Absolute gaps at x: ``Γ − σmax(A)`` on the upper blocks and ``λmin(sym RᵀA) − γ`` on
         the lower ones (negative = violated), each ``(k,)`` or None without such bounds."""
-        A = self.blocks(x)
+        meas = measures if measures is not None else self.block_measures(x)
         up = lo = None
         if self.upper is not None and len(self.upper.idx):
-            up = self.upper.values(x) - np.linalg.norm(A[self.upper.idx], ord=2, axis=(1, 2))
+            up = self.upper.values(x) - meas["smax"]
         if self.lower is not None and len(self.lower.idx):
-            M = np.einsum("jca,jcb->jab", self.rotations()[self.lower.idx], A[self.lower.idx])
-            lo = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0] - self.lower.values(x)
+            lo = meas["lmin"] - self.lower.values(x)
         return up, lo
 
-    def residuals(self, x: np.ndarray) -> dict:
+    def residuals(self, x: np.ndarray, measures: dict | None = None) -> dict:
         """Constraint residuals at x, measured directly (not from any solver's report).
 
         Returns ``eq`` (max |Aeq x − beq|), ``ineq`` (max (Ain x − bin)_+),
         ``upper`` (max relative excess of σmax over Γ), ``lower`` (max relative shortfall of
         λmin(sym RᵀA) below γ), ``sigma_lower`` (the same for σmin, the guarantee itself)
         and ``min_det`` over the blocks with a lower bound (+inf when there are none).
-        Relative means divided by max(|bound|, 1).
+        Relative means divided by max(|bound|, 1). ``measures``: :meth:`block_measures` at x.
         """
         out = {"eq": 0.0, "ineq": 0.0, "upper": 0.0, "lower": 0.0, "sigma_lower": 0.0,
                "min_det": float("inf")}
@@ -133,22 +152,16 @@ class StepProblem:
             out["eq"] = float(np.max(np.abs(self.Aeq @ x - self.beq)))
         if self.Ain is not None and self.Ain.shape[0]:
             out["ineq"] = float(max(0.0, np.max(self.Ain @ x - self.bin)))
-        A = self.blocks(x)
+        meas = measures if measures is not None else self.block_measures(x)
         if self.upper is not None and len(self.upper.idx):
             G = self.upper.values(x)
-            smax = np.linalg.norm(A[self.upper.idx], ord=2, axis=(1, 2))
-            out["upper"] = float(max(0.0, np.max((smax - G) / np.maximum(np.abs(G), 1.0))))
+            out["upper"] = float(max(0.0, np.max((meas["smax"] - G) / np.maximum(np.abs(G), 1.0))))
         if self.lower is not None and len(self.lower.idx):
             g = self.lower.values(x)
-            Al = A[self.lower.idx]
-            Rl = self.rotations()[self.lower.idx]
-            M = np.einsum("jca,jcb->jab", Rl, Al)
-            lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
-            smin = np.linalg.svd(Al, compute_uv=False)[:, -1]
             scale = np.maximum(np.abs(g), 1.0)
-            out["lower"] = float(max(0.0, np.max((g - lmin) / scale)))
-            out["sigma_lower"] = float(max(0.0, np.max((g - smin) / scale)))
-            out["min_det"] = float(np.min(np.linalg.det(Al)))
+            out["lower"] = float(max(0.0, np.max((g - meas["lmin"]) / scale)))
+            out["sigma_lower"] = float(max(0.0, np.max((g - meas["smin"]) / scale)))
+            out["min_det"] = float(np.min(meas["det"]))
         return out
 
     def worst_violation(self, x: np.ndarray) -> float:

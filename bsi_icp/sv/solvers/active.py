@@ -34,20 +34,21 @@ import scipy.sparse as sp
 from ..step import Bound, StepProblem, StepResult
 
 
-def block_slack(problem: StepProblem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def block_slack(problem: StepProblem, x: np.ndarray, measures: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Relative slack of every block's upper and lower bound at x, ``(m,)`` each (+inf where a
     block has no such bound; negative = violated). Upper: (Γ − σmax)/max(|Γ|,1); lower:
     (λmin(sym RᵀA) − γ)/max(|γ|,1), and −inf where det A ≤ 0."""
     m = problem.m
     up = np.full(m, np.inf)
     lo = np.full(m, np.inf)
-    gu, gl = problem.bound_gaps(x)
+    meas = measures if measures is not None else problem.block_measures(x)
+    gu, gl = problem.bound_gaps(x, meas)
     if gu is not None:
         up[problem.upper.idx] = gu / np.maximum(np.abs(problem.upper.values(x)), 1.0)
     if gl is not None:
         idx = problem.lower.idx
         s = gl / np.maximum(np.abs(problem.lower.values(x)), 1.0)
-        s[np.linalg.det(problem.blocks(x)[idx]) <= 0] = -np.inf
+        s[meas["det"] <= 0] = -np.inf
         lo[idx] = s
     return up, lo
 
@@ -115,25 +116,21 @@ class ActiveSetSolver:
             return x
         import clarabel
 
-        A = p.blocks(x)
+        meas = p.block_measures(x)
         fixed = x.copy()
         fixed[ecols] = 0.0
         rows, rhs = [], []
         shrink_up, grow_lo = 1.0 - self.margin, 1.0 + self.margin
         if p.upper is not None and len(p.upper.idx):
-            smax = np.linalg.norm(A[p.upper.idx], ord=2, axis=(1, 2))
             Ge = sp.csr_matrix(p.upper.G)[:, ecols] * shrink_up
             base = (p.upper.G @ fixed + p.upper.g0) * shrink_up
             rows.append(-Ge)                     # Γ(e) ≥ σmax  ⇔  −Ge e ≤ base − σmax
-            rhs.append(base - smax)
+            rhs.append(base - meas["smax"])
         if p.lower is not None and len(p.lower.idx):
-            idx = p.lower.idx
-            M = np.einsum("jca,jcb->jab", p.rotations()[idx], A[idx])
-            lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
             Ge = sp.csr_matrix(p.lower.G)[:, ecols] * grow_lo
             base = (p.lower.G @ fixed + p.lower.g0) * grow_lo
             rows.append(Ge)                      # γ(e) ≤ λmin  ⇔  Ge e ≤ λmin − base
-            rhs.append(lmin - base)
+            rhs.append(meas["lmin"] - base)
         if p.Ain is not None and p.Ain.shape[0]:
             Ae = sp.csr_matrix(p.Ain)[:, ecols]
             used = np.diff(Ae.indptr) > 0
@@ -240,7 +237,8 @@ class ActiveSetSolver:
             if not add.any():
                 add = ~keep
             keep |= add
-        r = problem.residuals(x)
+        meas = problem.block_measures(x)
+        r = problem.residuals(x, meas)
         worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
         certified = worst <= self.cert_tol and r["min_det"] > 0
         if not certified:
@@ -248,11 +246,12 @@ class ActiveSetSolver:
             res = self._inner_solve(problem, None)
             solves += 1
             x = res.x
-            r = problem.residuals(x)
+            meas = problem.block_measures(x)
+            r = problem.residuals(x, meas)
             worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
             certified = worst <= 1e-7 and r["min_det"] > 0
             keep[:] = True
-        up, lo = block_slack(problem, x)
+        up, lo = block_slack(problem, x, meas)
         tight = (up < self.seed_slack) | (lo < self.seed_slack)
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
