@@ -66,3 +66,9 @@ def test_unknown_config_field_names_file_line_field(good, tmp_path, capsys):
     cfg.write_text("method: bsi\nk_maxx: 2\n")
     code, err = run(["register", str(good), str(good), "--config", str(cfg), "-q"], capsys)
     assert code == 2 and f"{cfg}:2" in err[0] and "k_maxx" in err[0]
+
+
+@pytest.mark.parametrize("opt", [["--cage", "bogus"], ["--k-max", "0.5"]])
+def test_bad_option_value_exits_2_with_one_line(opt, good, tmp_path, capsys):
+    code, err = run(["register", str(good), str(good), *opt, "-o", str(tmp_path / "out"), "-q"], capsys)
+    assert code == 2 and len(err) == 1 and err[0].startswith("error:") and opt[0].lstrip("-").replace("-", "_") in err[0]

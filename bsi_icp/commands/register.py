@@ -38,8 +38,8 @@ def register_cmd(
                  "landmarks": str(landmarks) if landmarks else None}
     if config is not None:
         cfg = load_config(config, RegistrationConfig, overrides)
-    else:
-        cfg = RegistrationConfig.model_validate({k: v for k, v in overrides.items() if v is not None})
+    else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
+        cfg = {k: v for k, v in overrides.items() if v is not None}
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet)
     res.save(out)
     typer.echo(summary_line(res))
