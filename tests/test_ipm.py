@@ -58,3 +58,53 @@ def test_general_equalities_are_refused_and_active_falls_back():
     solver = get_solver("active")
     res = solver.solve(q)
     assert res.info["certified"] and res.info["fallbacks"] >= 1
+
+
+def _dense_group(upper: bool):
+    from bsi_icp.sv import sets
+    from bsi_icp.sv.solvers.ipm import _Group
+    from bsi_icp.sv.polar import closest_rotation
+
+    rng = np.random.default_rng(5)
+    k, N = 40, 30
+    Z = sp.random(k * 10, N, density=0.15, random_state=6, format="csr")
+    z0 = rng.standard_normal(k * 10)
+    if upper:
+        C, shared = sets.upper_lmi_coefficients(3), True
+    else:
+        C, shared = sets.lower_lmi_coefficients(closest_rotation(rng.standard_normal((k, 3, 3)))), False
+    return _Group(C, shared, Z, z0), Z, z0.reshape(k, 10), C, shared, rng
+
+
+@pytest.mark.parametrize("upper", [True, False])
+def test_group_matrices_and_adjoint_match_the_dense_definition(upper):
+    g, Z, z0, C, shared, rng = _dense_group(upper)
+    x = rng.standard_normal(Z.shape[1])
+    z = (Z @ x).reshape(g.k, 10)
+    Cb = np.broadcast_to(C, (g.k,) + C.shape) if shared else C
+    ref = np.einsum("kija,ka->kij", Cb, z + z0)
+    np.testing.assert_allclose(g.M(x), ref, atol=1e-12)
+    np.testing.assert_allclose(g.M(x, affine=False), np.einsum("kija,ka->kij", Cb, z), atol=1e-12)
+    U = rng.standard_normal((g.k, g.p, g.p))
+    adj = Z.T @ np.einsum("kija,kij->ka", Cb, U).ravel()
+    np.testing.assert_allclose(g.adjoint(U), adj, atol=1e-12)
+
+
+def test_step_length_is_a_safe_bound_of_the_exact_one():
+    from bsi_icp.sv.solvers.ipm import _max_step
+
+    rng = np.random.default_rng(7)
+    for p in (3, 6):
+        lam = rng.uniform(0.1, 2.0, (200, p))
+        D = rng.standard_normal((200, p, p))
+        D = D + D.transpose(0, 2, 1)
+        s = 1.0 / np.sqrt(lam)
+        E = s[:, :, None] * D * s[:, None, :]
+        emin = np.linalg.eigvalsh(E)[:, 0].min()
+        exact = min(1.0, -1.0 / emin) if emin < 0 else 1.0
+        a = _max_step(lam, D)
+        assert a <= exact * (1 + 1e-12) and a >= exact * (1 - 2e-4)
+        # a smaller cap is returned as is when no block limits it
+        assert _max_step(lam, D, 0.5 * a) == 0.5 * a
+        # every block stays PSD at the returned step
+        assert np.linalg.eigvalsh(np.eye(p) + a * E)[:, 0].min() >= -1e-12

@@ -43,3 +43,17 @@ def test_indefinite_matrix_raises(backend):
 def test_cholmod_is_the_default_when_installed():
     assert spd.BACKEND == "cholmod"
     assert SPDFactor(_laplacian_3d(4, 1.0)).backend == "cholmod"
+
+
+@pytest.mark.skipif(spd.analyze is None, reason="scikit-sparse (extra 'fast') not installed")
+@pytest.mark.parametrize("ordering", ["amd", "metis"])
+def test_cholmod_orderings_solve_the_same_system(ordering):
+    rng = np.random.default_rng(1)
+    K = _laplacian_3d(14, 0.1)  # 2 744 unknowns: above METIS_MIN, so None picks METIS
+    b = rng.standard_normal(K.shape[0])
+    f = SPDFactor(K, ordering=ordering)
+    assert f.ordering == ordering
+    assert np.abs(K @ f.solve(b) - b).max() < 1e-9
+    auto = SPDFactor(K)
+    assert auto.ordering == ("metis" if K.shape[0] >= SPDFactor.METIS_MIN else "amd")
+    assert np.abs(auto.solve(b) - f.solve(b)).max() < 1e-9

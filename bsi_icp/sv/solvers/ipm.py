@@ -57,8 +57,7 @@ class _Group:
         self.Z = sp.csr_matrix(Z)
         self.Z.sort_indices()
         self.k = self.Z.shape[0] // self.nz
-        self.ZT = sp.csr_matrix(self.Z.T)
-        self.z0 = z0.reshape(self.k, self.nz)
+        self.z0 = np.ascontiguousarray(z0.reshape(self.k, self.nz), dtype=float)
         self._local()
         self._sparse_C()
 
@@ -77,42 +76,28 @@ class _Group:
         self.c_rows, self.c_cols, self.c_vals = rows, cols, vals
 
     def _local(self):
-        k, nz = self.k, self.nz
-        Z = self.Z.tocoo()
-        blk = Z.row // nz
-        # local column lists per block (unique, padded with the block's first column)
-        key = blk.astype(np.int64) * (Z.shape[1] + 1) + Z.col
-        uk = np.unique(key)
-        ub, uc = uk // (Z.shape[1] + 1), uk % (Z.shape[1] + 1)
-        counts = np.bincount(ub, minlength=k)
-        nl = int(counts.max()) if k else 0
-        start = np.r_[0, np.cumsum(counts)[:-1]]
-        slot = np.arange(len(uk)) - start[ub]
-        cols = np.empty((k, nl), dtype=np.int64)
-        cols[:] = uc[start][:, None] if k else 0
-        cols[ub, slot] = uc
-        E = np.zeros((k, nz, nl))
-        pos = np.searchsorted(uk, key)
-        E[blk, Z.row % nz, slot[pos]] = Z.data
-        self.cols, self.E, self.nl = cols, E, nl
+        from . import ipm_kernels as kern
 
-    def matrices(self, zvals: np.ndarray) -> np.ndarray:
-        """Σ_a C_a z_a for ``zvals (k, nz)`` → (k, p, p)."""
-        if self.shared:
-            return np.einsum("ija,ka->kij", self.C, zvals, optimize=True)
-        return np.einsum("kija,ka->kij", self.C, zvals, optimize=True)
+        Z = self.Z
+        self.cols, self.E = kern.local_columns(Z.indptr.astype(np.int64), Z.indices.astype(np.int64),
+                                               Z.data.astype(float), self.nz, self.k)
+        self.nl = self.cols.shape[1]
+        self.N = Z.shape[1]
 
     def M(self, d: np.ndarray, affine: bool = True) -> np.ndarray:
-        z = (self.Z @ d).reshape(self.k, self.nz)
-        return self.matrices(z + self.z0 if affine else z)
+        """The blocks' matrices Σ_a C_a (Z_i d + z0_i)_a (k, p, p) (without z0: ``affine=False``)."""
+        from . import ipm_kernels as kern
+
+        return kern.block_matrices(self.c_rows, self.c_cols, self.c_vals, self.shared, self.E,
+                                   self.cols, self.z0, np.ascontiguousarray(d, dtype=float), affine, self.p)
 
     def adjoint(self, U: np.ndarray) -> np.ndarray:
         """Zᵀ [tr(C_a U_i)]_ia: the x-space image of block matrices ``U (k, p, p)``."""
-        if self.shared:
-            t = np.einsum("ija,kij->ka", self.C, U, optimize=True)
-        else:
-            t = np.einsum("kija,kij->ka", self.C, U, optimize=True)
-        return self.ZT @ t.ravel()
+        from . import ipm_kernels as kern
+
+        w = kern.block_adjoint(self.c_rows, self.c_cols, self.c_vals, self.shared, self.E,
+                               np.ascontiguousarray(U, dtype=float))
+        return np.bincount(self.cols.ravel(), w.ravel(), minlength=self.N)
 
     def local_schur(self, G: np.ndarray) -> np.ndarray:
         """Eᵀ H E per block (k, nl, nl), (H_i)_ab = tr(C_a G_i C_b G_i), G = W_nt⁻¹."""
@@ -123,53 +108,71 @@ class _Group:
 
 
 class _Assembler:
-    """K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain on a pattern fixed once (CSC data by bincount)."""
+    """K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain on a pattern fixed once (CSC data by bincount).
+
+    The pattern is the union of P's, every block's local unknowns × local unknowns and the
+    linear rows' pairs, built by sparse products of incidence matrices; every contribution's
+    position in it is found by a compiled binary search (no sort of the ≈ 170 entries per block)."""
 
     def __init__(self, P: sp.csr_matrix, groups: list, Ain: sp.csr_matrix | None, N: int):
+        from . import ipm_kernels as kern
+
         Pc = P.tocoo()
-        keys = [Pc.col.astype(np.int64) * N + Pc.row]
+        pattern = abs(sp.csc_matrix(P)) + sp.identity(N, format="csc")
         # groups over the same blocks (the upper and lower LMIs of one working set) share
-        # their local column lists, hence their keys: computed once
-        g_key = []
+        # their local column lists, hence their positions: computed once
+        g_src = []
         for g in groups:
-            same = next((j for j, h in enumerate(groups[:len(g_key)]) if h.cols.shape == g.cols.shape
+            same = next((j for j, h in enumerate(groups[:len(g_src)]) if h.cols.shape == g.cols.shape
                          and np.array_equal(h.cols, g.cols)), None)
-            if same is not None:
-                g_key.append(g_key[same])
-                continue
-            r = np.repeat(g.cols, g.nl, axis=1).ravel()
-            c = np.tile(g.cols, (1, g.nl)).ravel()
-            g_key.append(len(keys))
-            keys.append(c.astype(np.int64) * N + r)
+            g_src.append(same)
+            if same is None:
+                inc = sp.csr_matrix((np.ones(g.cols.size), (np.repeat(np.arange(g.k), g.nl), g.cols.ravel())),
+                                    shape=(g.k, N))
+                pattern = pattern + (inc.T @ inc).tocsc()
         self.Ain = Ain
         if Ain is not None:
             # Ainᵀ D Ain = Σ_r D_r a_r a_rᵀ: every (i, j) pair of a row's nonzeros, with its row
             A = sp.csr_matrix(Ain)
+            absA = abs(A)
+            pattern = pattern + (absA.T @ absA).tocsc()
             rid = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
             rep = np.diff(A.indptr)[rid]                 # each nonzero pairs with its row's
             pi = np.repeat(np.arange(A.nnz), rep)
             pj = A.indptr[rid[pi]] + np.arange(len(pi)) - np.repeat(np.cumsum(rep) - rep, rep)
             self.in_row, self.in_coef = rid[pi], A.data[pi] * A.data[pj]
-            in_key = len(keys)
-            keys.append(A.indices[pj].astype(np.int64) * N + A.indices[pi])
-        keys.append(np.arange(N, dtype=np.int64) * (N + 1))  # the diagonal (regularization)
-        # one sort: the pattern (CSC order, col·N + row) and every key's position in it
-        uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
-        bounds = np.cumsum([0] + [len(k_) for k_ in keys])
-        pos = [inv[bounds[i]:bounds[i + 1]] for i in range(len(keys))]
-        self.N, self.nnz = N, len(uk)
-        colidx, rowidx = uk // N, uk % N
-        self.indices = rowidx.astype(np.int32)
-        self.indptr = np.r_[0, np.cumsum(np.bincount(colidx, minlength=N))].astype(np.int32)
-        self.P_pos, self.P_val = pos[0], Pc.data
-        self.g_pos = [pos[j] for j in g_key]
+        pattern = sp.csc_matrix(pattern)
+        pattern.sort_indices()
+        self.N, self.nnz = N, pattern.nnz
+        self.indices = pattern.indices.astype(np.int32)
+        self.indptr = pattern.indptr.astype(np.int32)
+        ip, ix = pattern.indptr.astype(np.int64), pattern.indices.astype(np.int64)
+
+        def pos(r, c):
+            return kern.csc_positions(ip, ix, np.ascontiguousarray(r, dtype=np.int64),
+                                      np.ascontiguousarray(c, dtype=np.int64))
+
+        self.P_data = np.bincount(pos(Pc.row, Pc.col), Pc.data, minlength=self.nnz).astype(float)
+        self.g_pos = []
+        for g, same in zip(groups, g_src):
+            if same is not None:
+                self.g_pos.append(self.g_pos[same])
+                continue
+            # entry [i, c, e] of a block's local matrix: row cols[i, c], column cols[i, e]
+            self.g_pos.append(pos(np.repeat(g.cols, g.nl, axis=1).ravel(), np.tile(g.cols, (1, g.nl)).ravel()))
         if Ain is not None:
-            self.in_pos = pos[in_key]
-        self.diag_pos = pos[-1]
+            self.in_pos = pos(A.indices[pi], A.indices[pj])
+        self.diag_pos = pos(np.arange(N), np.arange(N))
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
-        data = np.bincount(self.P_pos, self.P_val, minlength=self.nnz).astype(float, copy=False)
+        data = self.P_data.copy()
+        summed = {}  # groups on the same positions (upper and lower LMIs of the same tets): one scatter
         for pos, L in zip(self.g_pos, locals_):
+            if id(pos) in summed:
+                summed[id(pos)][1] += L
+            else:
+                summed[id(pos)] = [pos, L.copy()]
+        for pos, L in summed.values():
             data += np.bincount(pos, L.ravel(), minlength=self.nnz)
         if self.Ain is not None and Din is not None:
             data += np.bincount(self.in_pos, self.in_coef * Din[self.in_row], minlength=self.nnz)
@@ -215,18 +218,45 @@ class BorderedFactor:
         dense = deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 else np.zeros(n, bool)
         self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
         self.spd = None
+        self._pattern = (K.indptr.copy(), K.indices.copy())
+        if len(self.d_idx):
+            # the three parts' values are fixed positions in K's data: found once by slicing a
+            # copy of K that holds positions as values (K's pattern is fixed for the solve)
+            Kp = sp.csc_matrix((np.arange(K.nnz, dtype=float) + 1.0, K.indices, K.indptr), shape=K.shape)
+            A = Kp[self.s_idx][:, self.s_idx].tocsc()
+            A.sort_indices()
+            self._A = (A.indices, A.indptr, A.shape, A.data.astype(np.int64) - 1)
+            self._B = (Kp[self.s_idx][:, self.d_idx].toarray().astype(np.int64) - 1)
+            self._C = (Kp[self.d_idx][:, self.d_idx].toarray().astype(np.int64) - 1)
         self.refactor(K)
+
+    def same_pattern(self, K: sp.csc_matrix) -> bool:
+        return (K.shape[0] + 1 == len(self._pattern[0]) and K.nnz == len(self._pattern[1])
+                and np.array_equal(K.indptr, self._pattern[0]) and np.array_equal(K.indices, self._pattern[1]))
+
+    @staticmethod
+    def _take(data: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        out = np.zeros(pos.shape)
+        has = pos >= 0
+        out[has] = data[pos[has]]
+        return out
 
     def refactor(self, K: sp.csc_matrix) -> "BorderedFactor":
         K = sp.csc_matrix(K)
-        A = K[self.s_idx][:, self.s_idx] if len(self.d_idx) else K
+        if not self.same_pattern(K):
+            raise ValueError("BorderedFactor.refactor: K's pattern differs from the factored one")
+        if len(self.d_idx):
+            ind, ptr, shape, pos = self._A
+            A = sp.csc_matrix((K.data[pos], ind, ptr), shape=shape)
+        else:
+            A = K
         if self.spd is None:
             self.spd = SPDFactor(A)
         else:
             self.spd.refactor(A)
         if len(self.d_idx):
-            B = K[self.s_idx][:, self.d_idx].toarray()
-            C = K[self.d_idx][:, self.d_idx].toarray()
+            B = self._take(K.data, self._B)
+            C = self._take(K.data, self._C)
             self.AiB = self.spd.solve(B)
             self.Sc = np.linalg.cholesky(C - B.T @ self.AiB)
             self.B = B
@@ -255,14 +285,15 @@ def _nt_scaling(S: np.ndarray, Y: np.ndarray):
     return Rinv, lam, kern.gram(Rinv)
 
 
-def _max_step(lam: np.ndarray, D: np.ndarray) -> float:
-    """Largest α ≤ 1 with diag(lam) + α D ⪰ 0 for every block (D symmetric, (k, p, p))."""
+def _max_step(lam: np.ndarray, D: np.ndarray, alpha: float = 1.0) -> float:
+    """Largest α' ≤ ``alpha`` with diag(lam) + α' D ⪰ 0 for every block (D symmetric,
+    (k, p, p)); never longer than the true step, at most 1e-4 shorter (relative)."""
     from . import ipm_kernels as kern
 
     if D.shape[0] == 0:
-        return 1.0
-    emin = kern.min_scaled_eig(lam, np.ascontiguousarray(D))
-    return 1.0 if emin >= -1.0 else -1.0 / emin
+        return alpha
+    emin = kern.min_scaled_eig(lam, np.ascontiguousarray(D), alpha)
+    return alpha if emin >= -1.0 / alpha else -1.0 / emin
 
 
 def _sym(A):
@@ -291,6 +322,7 @@ class IPMSolver:
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
         self.start_shift = start_shift
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
+        self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
@@ -416,7 +448,15 @@ class IPMSolver:
                                (y_in / s_in) if Ain is not None else None, reg)
             Kf = Kfull if all_free else sp.csc_matrix(Kfull[free][:, free])
             try:
-                lu = BorderedFactor(Kf) if lu is None else lu.refactor(Kf)
+                if lu is None:
+                    # the factor of the previous solve is reused when the pattern is the same
+                    # (the rounds of one Algorithm 2 run): its ordering and symbolic analysis
+                    # (METIS: 0.15 s at 17 010 tets, 0.6 s at 64 680) are not redone
+                    old = self._factor
+                    lu = old.refactor(Kf) if old is not None and old.same_pattern(Kf) else BorderedFactor(Kf)
+                    self._factor = lu
+                else:
+                    lu.refactor(Kf)
             except (RuntimeError, np.linalg.LinAlgError):
                 status = "numerical"
                 break
@@ -455,7 +495,8 @@ class IPMSolver:
             def max_alpha(dSt, dYt, sti, zti):
                 a = 1.0
                 for (Rinv, lam, G), st, zt in zip(scal, dSt, dYt):
-                    a = min(a, _max_step(lam, st), _max_step(lam, zt))
+                    a = _max_step(lam, st, a)
+                    a = _max_step(lam, zt, a)
                 if len(lam_in):
                     for v in (sti, zti):
                         neg = v < 0
@@ -470,10 +511,8 @@ class IPMSolver:
             a_aff = max_alpha(aff[3], aff[4], aff[7], aff[8])
             sigma = float(np.clip((1.0 - a_aff) ** 3, 0.0, 1.0))
             # corrector: −λ∘λ − (W⁻ᵀΔs_a)∘(WΔz_a) + σμe
-            ds_c = []
-            for g, (Rinv, lam, G), st, zt in zip(groups, scal, aff[3], aff[4]):
-                prod = 0.5 * (np.einsum("kij,kjl->kil", st, zt) + np.einsum("kij,kjl->kil", zt, st))
-                ds_c.append(-(lam ** 2)[:, :, None] * np.eye(g.p) - prod + sigma * mu * np.eye(g.p))
+            ds_c = [kern.corrector_target(lam, st, zt, sigma * mu)
+                    for (Rinv, lam, G), st, zt in zip(scal, aff[3], aff[4])]
             ds_c_in = -lam_in ** 2 - aff[7] * aff[8] + sigma * mu
             dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti = direction(ds_c, ds_c_in)
             alpha = min(1.0, self.step * max_alpha(dSt, dYt, sti, zti))

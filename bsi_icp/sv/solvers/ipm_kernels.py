@@ -163,31 +163,60 @@ def gram(Rinv):
 
 
 @njit(parallel=True, cache=True)
-def min_scaled_eig(lam, D):
-    """min over blocks of λmin(diag(lam)^{-1/2} sym(D) diag(lam)^{-1/2})."""
+def min_scaled_eig(lam, D, alpha):
+    """A lower bound on min over blocks of λmin(E_i), E_i = diag(lam)^{-1/2} sym(D_i)
+    diag(lam)^{-1/2}, over the blocks that limit a step ``alpha`` (diag(lam) + α D_i not PD);
+    −0.5/alpha where none does. Blocks are screened by one Cholesky of I + α E_i; the others
+    get a cyclic Jacobi stopped once its off-diagonal part F has ‖F‖_F ≤ 1e-4 and return
+    min(diag) − ‖F‖_F, which is ≤ λmin by Weyl's inequality: the step taken from it is never
+    longer than the true one, and at most 1e-4 (relative to λmin ≤ −1/α) shorter."""
     k, p, _ = D.shape
     out = np.empty(k)
     for i in prange(k):
         E = np.empty((p, p))
         V = np.empty((p, p))
-        w = np.empty(p)
         for a in range(p):
             for b in range(p):
                 E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
-        # a full step keeps the block inside (I + E ≻ 0, one Cholesky): the block does not
-        # limit α ≤ 1, so its λmin is not needed
         for a in range(p):
-            V[a, a] = E[a, a] + 1.0 + 1e-12
+            V[a, a] = alpha * E[a, a] + 1.0 + 1e-12
             for b in range(a + 1, p):
-                V[a, b] = E[a, b]
-                V[b, a] = E[a, b]
+                V[a, b] = alpha * E[a, b]
+                V[b, a] = alpha * E[a, b]
         L = np.zeros((p, p))
         if _chol(V, L):
-            out[i] = -0.5
+            out[i] = -0.5 / alpha
             continue
-        _jacobi(E, V, w)
-        out[i] = w.min()
-    return out.min() if k else 0.0
+        off = 0.0
+        for _ in range(30):
+            off = 0.0
+            for a in range(p):
+                for b in range(a + 1, p):
+                    off += E[a, b] * E[a, b]
+            if 2.0 * off <= 1e-8:
+                break
+            for a in range(p - 1):
+                for b in range(a + 1, p):
+                    eab = E[a, b]
+                    if eab == 0.0:
+                        continue
+                    theta = (E[b, b] - E[a, a]) / (2.0 * eab)
+                    t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                    c = 1.0 / np.sqrt(t * t + 1.0)
+                    sn = t * c
+                    for r in range(p):
+                        era, erb = E[r, a], E[r, b]
+                        E[r, a] = c * era - sn * erb
+                        E[r, b] = sn * era + c * erb
+                    for r in range(p):
+                        ear, ebr = E[a, r], E[b, r]
+                        E[a, r] = c * ear - sn * ebr
+                        E[b, r] = sn * ear + c * ebr
+        m = E[0, 0]
+        for a in range(1, p):
+            m = min(m, E[a, a])
+        out[i] = m - np.sqrt(2.0 * off)
+    return out.min() if k else -0.5 / alpha
 
 
 @njit(parallel=True, cache=True)
@@ -325,3 +354,134 @@ def direction_blocks(Rinv, X, r, Mdd):
                 T[a, b] = acc
         _sym_times(T, Rinv[i], False, dY[i])     # ΔY = sym(T Rinv)
     return dS, dY, st, zt
+
+
+@njit(parallel=True, cache=True)
+def block_matrices(rows, ccols, vals, shared, E, cols, z0, x, affine, p):
+    """M_i = Σ_a C_ia z_ia per block (k, p, p), z_i = E_i x[cols_i] (+ z0_i if ``affine``):
+    the blocks' matrices at x from their local rows of Z (``E (k, nz, nl)``, ``cols (k, nl)``)
+    and the nonzeros of the coefficient matrices (as in :func:`local_schur`)."""
+    k, nz, nl = E.shape
+    t = rows.shape[1]
+    stride = 0 if shared else 1
+    out = np.zeros((k, p, p))
+    for i in prange(k):
+        ci = i * stride
+        for a in range(nz):
+            za = z0[i, a] if affine else 0.0
+            for c in range(nl):
+                za += E[i, a, c] * x[cols[i, c]]
+            if za == 0.0:
+                continue
+            for e in range(t):
+                r = rows[a, e]
+                if r < 0:
+                    break
+                out[i, r, ccols[a, e]] += vals[ci, a, e] * za
+    return out
+
+
+@njit(parallel=True, cache=True)
+def block_adjoint(rows, ccols, vals, shared, E, U):
+    """Local adjoint w_i = E_iᵀ [tr(C_ia U_i)]_a (k, nl) of block matrices ``U (k, p, p)``;
+    the x-space image is the scatter-add of w over the blocks' columns."""
+    k, nz, nl = E.shape
+    t = rows.shape[1]
+    stride = 0 if shared else 1
+    out = np.zeros((k, nl))
+    for i in prange(k):
+        ci = i * stride
+        for a in range(nz):
+            ta = 0.0
+            for e in range(t):
+                r = rows[a, e]
+                if r < 0:
+                    break
+                ta += vals[ci, a, e] * U[i, r, ccols[a, e]]
+            if ta == 0.0:
+                continue
+            for c in range(nl):
+                out[i, c] += E[i, a, c] * ta
+    return out
+
+
+@njit(parallel=True, cache=True)
+def corrector_target(lam, st, zt, smu):
+    """Mehrotra's complementarity target per block: −diag(λ)² − sym(s̃ z̃) + σμ I (k, p, p),
+    with s̃, z̃ the scaled affine directions."""
+    k, p, _ = st.shape
+    out = np.empty((k, p, p))
+    for i in prange(k):
+        for a in range(p):
+            for b in range(a, p):
+                acc = 0.0
+                for c in range(p):
+                    acc += st[i, a, c] * zt[i, c, b] + zt[i, a, c] * st[i, c, b]
+                v = -0.5 * acc
+                if a == b:
+                    v += smu - lam[i, a] * lam[i, a]
+                out[i, a, b] = v
+                out[i, b, a] = v
+    return out
+
+
+@njit(cache=True)
+def local_columns(indptr, indices, data, nz, k):
+    """The distinct columns of each block's nz rows of a CSR matrix (sorted indices), padded
+    with the block's first column, and the block's rows over them: (cols (k, nl), E (k, nz, nl))."""
+    counts = np.zeros(k, dtype=np.int64)
+    for i in range(k):
+        lo, hi = indptr[i * nz], indptr[(i + 1) * nz]
+        buf = np.sort(indices[lo:hi])
+        n = 0
+        for j in range(len(buf)):
+            if j == 0 or buf[j] != buf[j - 1]:
+                n += 1
+        counts[i] = n
+    nl = counts.max() if k else 0
+    cols = np.zeros((k, nl), dtype=np.int64)
+    E = np.zeros((k, nz, nl))
+    for i in range(k):
+        lo, hi = indptr[i * nz], indptr[(i + 1) * nz]
+        buf = np.sort(indices[lo:hi])
+        n = 0
+        for j in range(len(buf)):
+            if j == 0 or buf[j] != buf[j - 1]:
+                cols[i, n] = buf[j]
+                n += 1
+        for j in range(n, nl):
+            cols[i, j] = cols[i, 0]
+        for a in range(nz):
+            r = i * nz + a
+            for q in range(indptr[r], indptr[r + 1]):
+                c = indices[q]
+                # position of c among the block's n sorted columns
+                lo2, hi2 = 0, n
+                while lo2 < hi2:
+                    mid = (lo2 + hi2) // 2
+                    if cols[i, mid] < c:
+                        lo2 = mid + 1
+                    else:
+                        hi2 = mid
+                E[i, a, lo2] += data[q]
+    return cols, E
+
+
+@njit(parallel=True, cache=True)
+def csc_positions(indptr, indices, rows, cols):
+    """Position in a CSC pattern (sorted row indices per column) of every (rows[j], cols[j])."""
+    n = rows.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    for j in prange(n):
+        c = cols[j]
+        lo, hi = indptr[c], indptr[c + 1]
+        r = rows[j]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if indices[mid] < r:
+                lo = mid + 1
+            else:
+                hi = mid
+        out[j] = lo
+    return out
+

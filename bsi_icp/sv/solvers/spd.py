@@ -4,8 +4,8 @@ The interior point's Newton matrix K (N×N, the cage's vertex adjacency) keeps i
 whole solve and changes its values every iteration. CHOLMOD's supernodal Cholesky (through
 scikit-sparse, with an optimized BLAS) analyses the pattern once (fill-reducing ordering and
 supernodes) and refactors the values in dense BLAS-3 kernels; on a 17 010-tet cage (10 800
-unknowns, 5.0 M nonzeros in L) one refactorization takes 0.16-0.19 s on this 2-core machine,
-against 0.9 s for SuperLU in symmetric mode. SuperLU is the fallback when scikit-sparse is not
+unknowns, 5.0 M nonzeros in L with METIS) one refactorization takes 0.15 s on this 2-core
+machine, against 0.9 s for SuperLU in symmetric mode. SuperLU is the fallback when scikit-sparse is not
 installed (it is the optional extra ``fast``).
 
     f = SPDFactor(K)          # analyse and factor
@@ -38,18 +38,33 @@ class NotPositiveDefinite(np.linalg.LinAlgError):
 class SPDFactor:
     """Cholesky K = LLᵀ (CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
 
-    ``backend``: "cholmod", "superlu" or None (CHOLMOD when installed)."""
+    ``backend``: "cholmod", "superlu" or None (CHOLMOD when installed). ``ordering``: CHOLMOD's
+    fill-reducing ordering; None takes METIS (nested dissection) from ``METIS_MIN`` unknowns up
+    and AMD below. Measured on the interior point's reduced matrices (one refactorization, 2
+    cores): 17 010 tets (N = 10 800) L 5.0 M nonzeros and 0.15 s with METIS against 5.5 M and
+    0.21 s with AMD; 64 680 tets (N = 37 800) 32 M and 0.95 s against 45.5 M and 1.7 s; METIS's
+    analysis costs 0.15 s and 0.63 s there, once per solve. At 756 tets both take 4 ms."""
 
-    def __init__(self, K: sp.spmatrix, backend: str | None = None):
+    METIS_MIN = 2000
+
+    def __init__(self, K: sp.spmatrix, backend: str | None = None, ordering: str | None = None):
         self.backend = backend or BACKEND
         if self.backend == "cholmod" and analyze is None:
             raise ImportError("scikit-sparse is not installed: pip install 'bsi-icp[fast]'")
         self._chol = None
+        self.ordering = None
         K = sp.csc_matrix(K)
         if self.backend == "cholmod":
+            if ordering is None:
+                ordering = "metis" if K.shape[0] >= self.METIS_MIN else "amd"
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", CholmodWarning)
-                self._chol = analyze(K, mode="supernodal", ordering_method="amd")
+                try:
+                    self._chol = analyze(K, mode="supernodal", ordering_method=ordering)
+                except CholmodError:  # a CHOLMOD built without METIS
+                    ordering = "amd"
+                    self._chol = analyze(K, mode="supernodal", ordering_method=ordering)
+            self.ordering = ordering
         self.refactor(K)
 
     def refactor(self, K: sp.spmatrix) -> "SPDFactor":
