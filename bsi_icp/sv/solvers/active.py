@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..step import Bound, StepProblem, StepResult
+from .ipm import mean_turn
 
 
 def block_slack(problem: StepProblem, x: np.ndarray, measures: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +79,7 @@ class ActiveSetSolver:
 
     def __init__(self, inner: str = "ipm", margin: float = 1e-7, near: float = 1e-3,
                  cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, seed_slack: float = 1e-2,
-                 full_frac: float = 0.5, **inner_options):
+                 full_frac: float = 0.5, seed_band: float = 5e-2, cold_turn: float = 0.3, **inner_options):
         from . import get_solver
 
         self.inner = get_solver(inner, **inner_options)
@@ -88,6 +89,7 @@ class ActiveSetSolver:
         self.fallbacks = 0
         self.margin, self.near, self.cert_tol = margin, near, cert_tol
         self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
+        self.seed_band, self.cold_turn = seed_band, cold_turn
         # a working set above this fraction of the blocks becomes all of them: the inner solve
         # costs about the same (the factor is over every vertex either way), and a second
         # relaxation for the violators left out is saved
@@ -191,7 +193,11 @@ class ActiveSetSolver:
         # set: it only grows, and once the bounds loosen (k rises between ICP iterations) most
         # of it is slack; a solve on |S| blocks costs about |S|/m of a full one.
         if isinstance(warm, dict) and warm.get("m") == m:
-            keep |= warm.get("tight", warm.get("active", keep))
+            tight = warm.get("tight", warm.get("active", keep))
+            # a wider band when some block was tight: one relaxation instead of two (17 010
+            # tets, warm bench rounds: 5 250 blocks in 1 solve, 4.4-5.7 s, against 2 900 + the
+            # violators in 2 solves, 6.8-7.6 s); none when none was: one sparse solve then
+            keep |= warm.get("band", tight) if tight.any() else tight
         if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
             up, lo = block_slack(problem, warm["x"])
             keep |= (up < self.near) | (lo < self.near)
@@ -199,6 +205,13 @@ class ActiveSetSolver:
         iters, solves, x = 0, 0, None
         tol = self.cert_tol
         x_prev = warm["x"] if isinstance(warm, dict) and len(warm.get("x", ())) == problem.N else None
+        # the first relaxation starts from the round's warm iterate and knows the rotations of
+        # its round (the inner interior point starts from further inside after a large turn);
+        # one that follows the unconstrained QP starts from it as from a cold start
+        x0 = x_prev
+        inner_warm = {"x": x_prev} if x_prev is not None else None
+        if inner_warm is not None and mean_turn(problem, warm.get("R")) > self.cold_turn:
+            inner_warm["start_shift"] = 0.5
         for outer in range(self.max_outer):
             if keep.sum() > self.full_frac * m:
                 keep[:] = True
@@ -206,11 +219,15 @@ class ActiveSetSolver:
                 from .direct import qp_minimizer
 
                 x = qp_minimizer(problem)  # no block kept: an equality-constrained QP in U
+                # the next relaxation starts from the round's warm iterate (feasible), not from
+                # this QP minimizer (which violates the blocks that will be added): 4 752 tets,
+                # all blocks, 18 iterations against 23
+                inner_warm = {"x": x0, "start_shift": 0.5} if x0 is not None else None
             else:
-                res = self._inner_solve(self._relaxation(problem, keep),
-                                        {"x": x_prev} if x_prev is not None else None)
+                res = self._inner_solve(self._relaxation(problem, keep), inner_warm)
                 iters += res.iterations
                 x = res.x
+                inner_warm = {"x": x}
             solves += 1
             x_prev = x
             if keep.all():
@@ -253,6 +270,8 @@ class ActiveSetSolver:
             keep[:] = True
         up, lo = block_slack(problem, x, meas)
         tight = (up < self.seed_slack) | (lo < self.seed_slack)
+        band = (up < self.seed_band) | (lo < self.seed_band)
+        R = problem.rotations()[problem.lower.idx].copy() if problem.lower is not None and len(problem.lower.idx) else None
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=iters,
@@ -260,4 +279,5 @@ class ActiveSetSolver:
                                 "active": int(keep.sum()), "blocks": int(m), "solves": solves,
                                 "fallbacks": self.fallbacks,
                                 "tight": int(tight.sum()),
-                                "warm": {"m": m, "active": keep.copy(), "tight": tight, "x": x.copy()}})
+                                "warm": {"m": m, "active": keep.copy(), "tight": tight, "band": band,
+                                         "x": x.copy(), "R": R}})

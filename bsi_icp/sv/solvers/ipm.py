@@ -296,6 +296,18 @@ def _max_step(lam: np.ndarray, D: np.ndarray, alpha: float = 1.0) -> float:
     return alpha if emin >= -1.0 / alpha else -1.0 / emin
 
 
+def mean_turn(problem: StepProblem, R_old: np.ndarray | None) -> float:
+    """Mean geodesic angle (radians) between the rotations of ``problem``'s lower blocks and
+    ``R_old`` (the same blocks' rotations in an earlier round); 0 when either is missing."""
+    if R_old is None or problem.lower is None or not len(problem.lower.idx):
+        return 0.0
+    R = problem.rotations()[problem.lower.idx]
+    if R_old.shape != R.shape:
+        return 0.0
+    c = np.clip((np.einsum("kij,kij->k", R_old, R) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.arccos(c).mean())
+
+
 def _sym(A):
     return 0.5 * (A + A.transpose(0, 2, 1))
 
@@ -309,18 +321,19 @@ class IPMSolver:
     the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
     bounds so that the residual left at ``tol`` cannot put a block outside its bound.
     ``start_shift``: the least eigenvalue the starting slacks are shifted up to (None: 1e-2 from
-    a warm iterate, which keeps it, 0.5 from a cold start; measured on the 4 752-tet bench
-    instance: cold 19 iterations with 0.5 against 33 with 1e-2, warm rounds 13-15 with 1e-2
-    against 18 with 0.5).
+    a warm iterate, which keeps it, 0.5 from a cold start or after the rotations turned by more
+    than ``cold_turn``; see :meth:`_start_shift`; measured on the 4 752-tet bench instance:
+    cold 19 iterations with 0.5 against 33 with 1e-2, warm rounds 13-15 with 1e-2 against 18
+    with 0.5).
     """
 
     name = "ipm"
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
-                 threads: int | None = None, start_shift: float | None = None):
+                 threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.start_shift = start_shift
+        self.start_shift, self.cold_turn = start_shift, cold_turn
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
         self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
 
@@ -338,6 +351,30 @@ class IPMSolver:
                 return self._solve(problem, warm)
         finally:
             numba.set_num_threads(before)
+
+    @staticmethod
+    def _lower_rotations(problem: StepProblem):
+        if problem.lower is None or not len(problem.lower.idx):
+            return None
+        return problem.rotations()[problem.lower.idx].copy()
+
+    def _start_shift(self, problem: StepProblem, warm, warm_x: bool) -> float:
+        """The starting slacks' floor: ``start_shift`` if set; else ``warm['start_shift']``;
+        else 0.5 from a cold start or when the rotations turned by more than ``cold_turn``
+        (mean geodesic angle, radians) since the warm iterate's round (``warm['R']``), 1e-2
+        otherwise. A warm iterate near the boundary of cones that moved far only shortens the
+        first steps: on the 4 752-tet bench instance, the round after the rest-pose round
+        (mean turn 0.73 rad) took 24 iterations from 1e-2 and 18 from 0.5; the next one
+        (0.18 rad) 15 from 1e-2 and 18 from 0.5."""
+        if self.start_shift is not None:
+            return self.start_shift
+        if not warm_x:
+            return 0.5
+        if "start_shift" in warm:
+            return float(warm["start_shift"])
+        if mean_turn(problem, warm.get("R")) > self.cold_turn:
+            return 0.5
+        return 1e-2
 
     def _solve(self, problem: StepProblem, warm=None) -> StepResult:
         t0 = time.perf_counter()
@@ -374,7 +411,7 @@ class IPMSolver:
         # blocks below a floor are shifted up to it; the floor grows with the worst violation
         # (CVXOPT shifts every slack by 1 + the violation; a per-block shift keeps a warm start)
         lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
-        shift = self.start_shift if self.start_shift is not None else (1e-2 if warm_x else 0.5)
+        shift = self._start_shift(problem, warm, warm_x)
         floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
         S = [s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p) for s, l, g in zip(S, lmins, groups)]
         # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
@@ -538,5 +575,5 @@ class IPMSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
-                                "warm": {"x": x.copy()}, "residuals": history[-1],
+                                "warm": {"x": x.copy(), "R": self._lower_rotations(problem)}, "residuals": history[-1],
                                 "factor": lu.spd.backend if lu is not None else None})
