@@ -169,9 +169,9 @@ class _Assembler:
         summed = {}  # groups on the same positions (upper and lower LMIs of the same tets): one scatter
         for pos, L in zip(self.g_pos, locals_):
             if id(pos) in summed:
-                summed[id(pos)][1] += L
+                summed[id(pos)][1] = summed[id(pos)][1] + L  # a new array: L stays the caller's
             else:
-                summed[id(pos)] = [pos, L.copy()]
+                summed[id(pos)] = [pos, L]
         for pos, L in summed.values():
             data += np.bincount(pos, L.ravel(), minlength=self.nnz)
         if self.Ain is not None and Din is not None:
