@@ -71,3 +71,44 @@ def test_dropping_a_violated_block_is_caught():
     assert res.info["active"] > 0 and res.info["solves"] >= 2
     up, lo = block_slack(p, res.x)
     assert min(up.min(), lo.min()) >= -1e-9
+
+
+def test_warm_seed_is_the_band_of_the_previous_solution():
+    p = instance("aaap", Space("bsi", 1.2))
+    solver = get_solver("active")
+    first = solver.solve(p)
+    warm = first.info["warm"]
+    up, lo = block_slack(p, first.x)
+    band = (up < solver.seed_band) | (lo < solver.seed_band)
+    assert np.array_equal(warm["band"], band) and warm["tight"].sum() <= band.sum()
+    # seeded with the band, the same problem again needs one relaxation, on at least the band
+    again = solver.solve(p, warm=warm)
+    expected = p.m if band.sum() > solver.full_frac * p.m else band.sum()
+    assert again.info["solves"] == 1 and again.info["active"] >= expected
+    assert again.objective == pytest.approx(first.objective, rel=1e-6)
+    # a previous solution with no tight block seeds nothing, whatever its band: one sparse solve
+    loose = instance("aaap", Space("bsi", 3.0), angle=10.0)
+    seed = {"m": loose.m, "tight": np.zeros(loose.m, bool), "band": np.ones(loose.m, bool),
+            "x": get_solver("active").solve(loose).x}
+    res = solver.solve(loose, warm=seed)
+    assert res.info["active"] == 0 and res.info["solves"] == 1
+
+
+def test_turned_rotations_start_the_interior_point_further_inside():
+    from bsi_icp.sv.solvers.ipm import IPMSolver, mean_turn
+
+    p = instance("aaap", Space("bsi", 1.2))
+    R = p.rotations()[p.lower.idx]
+    th = 0.5
+    Rz = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    assert mean_turn(p, R) == pytest.approx(0.0, abs=1e-7)
+    assert mean_turn(p, R @ Rz) == pytest.approx(th, rel=1e-9)
+    assert mean_turn(p, None) == 0.0 and mean_turn(p, R[:3]) == 0.0  # other blocks: unknown
+    s = IPMSolver()
+    x = np.zeros(p.N)
+    assert s._start_shift(p, {"x": x, "R": R}, True) == 1e-2
+    assert s._start_shift(p, {"x": x, "R": R @ Rz}, True) == 0.5
+    assert s._start_shift(p, {"x": x, "R": R, "start_shift": 0.3}, True) == 0.3
+    assert s._start_shift(p, None, False) == 0.5
+    res = s.solve(p, warm={"x": get_solver("clarabel").solve(p).x, "R": R @ Rz})
+    assert res.info["certified"]
