@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from bsi_icp.mesh.generate import bar
-from bsi_icp.sv import energies
 from bsi_icp.sv import problem as pb
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import get_solver

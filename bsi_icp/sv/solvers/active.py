@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..step import Bound, StepProblem, StepResult
-from .ipm import mean_turn
+from .ipm import lower_rotations, mean_turn
 
 
 def block_slack(problem: StepProblem, x: np.ndarray, measures: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -205,9 +205,10 @@ class ActiveSetSolver:
         iters, solves, x = 0, 0, None
         tol = self.cert_tol
         x_prev = warm["x"] if isinstance(warm, dict) and len(warm.get("x", ())) == problem.N else None
-        # the first relaxation starts from the round's warm iterate and knows the rotations of
-        # its round (the inner interior point starts from further inside after a large turn);
-        # one that follows the unconstrained QP starts from it as from a cold start
+        # the first relaxation starts from the round's warm iterate, from further inside when
+        # the rotations turned far since its round; one that follows the unconstrained QP
+        # starts from the warm iterate too, with the cold start's floor; later ones from the
+        # previous relaxation's minimizer
         x0 = x_prev
         inner_warm = {"x": x_prev} if x_prev is not None else None
         if inner_warm is not None and mean_turn(problem, warm.get("R")) > self.cold_turn:
@@ -271,7 +272,6 @@ class ActiveSetSolver:
         up, lo = block_slack(problem, x, meas)
         tight = (up < self.seed_slack) | (lo < self.seed_slack)
         band = (up < self.seed_band) | (lo < self.seed_band)
-        R = problem.rotations()[problem.lower.idx].copy() if problem.lower is not None and len(problem.lower.idx) else None
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=iters,
@@ -280,4 +280,4 @@ class ActiveSetSolver:
                                 "fallbacks": self.fallbacks,
                                 "tight": int(tight.sum()),
                                 "warm": {"m": m, "active": keep.copy(), "tight": tight, "band": band,
-                                         "x": x.copy(), "R": R}})
+                                         "x": x.copy(), "R": lower_rotations(problem)}})

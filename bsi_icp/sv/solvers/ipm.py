@@ -296,13 +296,19 @@ def _max_step(lam: np.ndarray, D: np.ndarray, alpha: float = 1.0) -> float:
     return alpha if emin >= -1.0 / alpha else -1.0 / emin
 
 
+def lower_rotations(problem: StepProblem) -> np.ndarray | None:
+    """The rotations R_j of ``problem``'s lower blocks (k, 3, 3), None without lower blocks;
+    results carry them in ``info['warm']['R']`` for :func:`mean_turn` in the next round."""
+    if problem.lower is None or not len(problem.lower.idx):
+        return None
+    return problem.rotations()[problem.lower.idx].copy()
+
+
 def mean_turn(problem: StepProblem, R_old: np.ndarray | None) -> float:
     """Mean geodesic angle (radians) between the rotations of ``problem``'s lower blocks and
     ``R_old`` (the same blocks' rotations in an earlier round); 0 when either is missing."""
-    if R_old is None or problem.lower is None or not len(problem.lower.idx):
-        return 0.0
-    R = problem.rotations()[problem.lower.idx]
-    if R_old.shape != R.shape:
+    R = lower_rotations(problem)
+    if R_old is None or R is None or R_old.shape != R.shape:
         return 0.0
     c = np.clip((np.einsum("kij,kij->k", R_old, R) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.arccos(c).mean())
@@ -315,7 +321,7 @@ def _sym(A):
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
-    ``threads``: numba threads for the block kernels (None: 1 below 20 000 blocks, where thread
+    ``threads``: numba threads for the block kernels (None: 1 below 10 000 tets, where thread
     start-up and spinning beside other work cost more than they save, else all).
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
@@ -351,12 +357,6 @@ class IPMSolver:
                 return self._solve(problem, warm)
         finally:
             numba.set_num_threads(before)
-
-    @staticmethod
-    def _lower_rotations(problem: StepProblem):
-        if problem.lower is None or not len(problem.lower.idx):
-            return None
-        return problem.rotations()[problem.lower.idx].copy()
 
     def _start_shift(self, problem: StepProblem, warm, warm_x: bool) -> float:
         """The starting slacks' floor: ``start_shift`` if set; else ``warm['start_shift']``;
@@ -575,5 +575,5 @@ class IPMSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
-                                "warm": {"x": x.copy(), "R": self._lower_rotations(problem)}, "residuals": history[-1],
+                                "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1],
                                 "factor": lu.spd.backend if lu is not None else None})

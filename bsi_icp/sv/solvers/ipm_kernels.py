@@ -49,13 +49,18 @@ def _tri_inv(L, Li):
 
 
 @njit(cache=True, inline="always")
-def _jacobi(A, V, w, sweeps=30):
+def _jacobi(A, V, w, sweeps=30, abs_off=0.0, vectors=True):
     """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi:
-    eigenvalues into ``w``, eigenvectors into the columns of ``V``. No LAPACK, no allocation."""
+    eigenvalues into ``w``, eigenvectors into the columns of ``V`` (if ``vectors``). No LAPACK,
+    no allocation. Stops when the squared off-diagonal sum (upper triangle) falls to 1e-30 of
+    the diagonal's or to ``abs_off``, and returns that sum as last measured: an upper bound of
+    the final one (every rotation lowers it), so λ(A) lie within sqrt(2·off) of ``w``."""
     p = A.shape[0]
-    for i in range(p):
-        for j in range(p):
-            V[i, j] = 1.0 if i == j else 0.0
+    if vectors:
+        for i in range(p):
+            for j in range(p):
+                V[i, j] = 1.0 if i == j else 0.0
+    off = 0.0
     for _ in range(sweeps):
         off = 0.0
         diag = 0.0
@@ -63,7 +68,7 @@ def _jacobi(A, V, w, sweeps=30):
             diag += A[i, i] * A[i, i]
             for j in range(i + 1, p):
                 off += A[i, j] * A[i, j]
-        if off <= 1e-30 * diag or off == 0.0:
+        if off <= 1e-30 * diag or off <= abs_off:
             break
         for i in range(p - 1):
             for j in range(i + 1, p):
@@ -82,12 +87,14 @@ def _jacobi(A, V, w, sweeps=30):
                     air, ajr = A[i, r], A[j, r]
                     A[i, r] = c * air - sn * ajr
                     A[j, r] = sn * air + c * ajr
-                for r in range(p):
-                    vri, vrj = V[r, i], V[r, j]
-                    V[r, i] = c * vri - sn * vrj
-                    V[r, j] = sn * vri + c * vrj
+                if vectors:
+                    for r in range(p):
+                        vri, vrj = V[r, i], V[r, j]
+                        V[r, i] = c * vri - sn * vrj
+                        V[r, j] = sn * vri + c * vrj
     for i in range(p):
         w[i] = A[i, i]
+    return off
 
 
 @njit(parallel=True, cache=True)
@@ -187,34 +194,9 @@ def min_scaled_eig(lam, D, alpha):
         if _chol(V, L):
             out[i] = -0.5 / alpha
             continue
-        off = 0.0
-        for _ in range(30):
-            off = 0.0
-            for a in range(p):
-                for b in range(a + 1, p):
-                    off += E[a, b] * E[a, b]
-            if 2.0 * off <= 1e-8:
-                break
-            for a in range(p - 1):
-                for b in range(a + 1, p):
-                    eab = E[a, b]
-                    if eab == 0.0:
-                        continue
-                    theta = (E[b, b] - E[a, a]) / (2.0 * eab)
-                    t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                    c = 1.0 / np.sqrt(t * t + 1.0)
-                    sn = t * c
-                    for r in range(p):
-                        era, erb = E[r, a], E[r, b]
-                        E[r, a] = c * era - sn * erb
-                        E[r, b] = sn * era + c * erb
-                    for r in range(p):
-                        ear, ebr = E[a, r], E[b, r]
-                        E[a, r] = c * ear - sn * ebr
-                        E[b, r] = sn * ear + c * ebr
-        m = E[0, 0]
-        for a in range(1, p):
-            m = min(m, E[a, a])
+        w = np.empty(p)
+        off = _jacobi(E, V, w, 30, 0.5e-8, False)
+        m = w.min()
         out[i] = m - np.sqrt(2.0 * off)
     return out.min() if k else -0.5 / alpha
 
@@ -408,21 +390,28 @@ def block_adjoint(rows, ccols, vals, shared, E, U):
 @njit(parallel=True, cache=True)
 def corrector_target(lam, st, zt, smu):
     """Mehrotra's complementarity target per block: −diag(λ)² − sym(s̃ z̃) + σμ I (k, p, p),
-    with s̃, z̃ the scaled affine directions."""
+    with s̃, z̃ the (symmetric) scaled affine directions."""
     k, p, _ = st.shape
     out = np.empty((k, p, p))
     for i in prange(k):
+        _sym_times(st[i], zt[i], False, out[i])
         for a in range(p):
-            for b in range(a, p):
-                acc = 0.0
-                for c in range(p):
-                    acc += st[i, a, c] * zt[i, c, b] + zt[i, a, c] * st[i, c, b]
-                v = -0.5 * acc
-                if a == b:
-                    v += smu - lam[i, a] * lam[i, a]
-                out[i, a, b] = v
-                out[i, b, a] = v
+            for b in range(p):
+                out[i, a, b] = -out[i, a, b]
+            out[i, a, a] += smu - lam[i, a] * lam[i, a]
     return out
+
+
+@njit(cache=True, inline="always")
+def _block_columns(indptr, indices, i, nz):
+    """The sorted distinct column indices of rows i·nz … (i+1)·nz − 1 of a CSR matrix."""
+    buf = np.sort(indices[indptr[i * nz]:indptr[(i + 1) * nz]])
+    n = 0
+    for j in range(len(buf)):
+        if j == 0 or buf[j] != buf[j - 1]:
+            buf[n] = buf[j]
+            n += 1
+    return buf[:n]
 
 
 @njit(cache=True)
@@ -431,39 +420,19 @@ def local_columns(indptr, indices, data, nz, k):
     with the block's first column, and the block's rows over them: (cols (k, nl), E (k, nz, nl))."""
     counts = np.zeros(k, dtype=np.int64)
     for i in range(k):
-        lo, hi = indptr[i * nz], indptr[(i + 1) * nz]
-        buf = np.sort(indices[lo:hi])
-        n = 0
-        for j in range(len(buf)):
-            if j == 0 or buf[j] != buf[j - 1]:
-                n += 1
-        counts[i] = n
+        counts[i] = len(_block_columns(indptr, indices, i, nz))
     nl = counts.max() if k else 0
     cols = np.zeros((k, nl), dtype=np.int64)
     E = np.zeros((k, nz, nl))
     for i in range(k):
-        lo, hi = indptr[i * nz], indptr[(i + 1) * nz]
-        buf = np.sort(indices[lo:hi])
-        n = 0
-        for j in range(len(buf)):
-            if j == 0 or buf[j] != buf[j - 1]:
-                cols[i, n] = buf[j]
-                n += 1
-        for j in range(n, nl):
-            cols[i, j] = cols[i, 0]
+        u = _block_columns(indptr, indices, i, nz)
+        n = len(u)
+        cols[i, :n] = u
+        cols[i, n:] = u[0] if n else 0
         for a in range(nz):
             r = i * nz + a
             for q in range(indptr[r], indptr[r + 1]):
-                c = indices[q]
-                # position of c among the block's n sorted columns
-                lo2, hi2 = 0, n
-                while lo2 < hi2:
-                    mid = (lo2 + hi2) // 2
-                    if cols[i, mid] < c:
-                        lo2 = mid + 1
-                    else:
-                        hi2 = mid
-                E[i, a, lo2] += data[q]
+                E[i, a, np.searchsorted(u, indices[q])] += data[q]
     return cols, E
 
 

@@ -43,7 +43,7 @@ class SPDFactor:
     and AMD below. Measured on the interior point's reduced matrices (one refactorization, 2
     cores): 17 010 tets (N = 10 800) L 5.0 M nonzeros and 0.15 s with METIS against 5.5 M and
     0.21 s with AMD; 64 680 tets (N = 37 800) 32 M and 0.95 s against 45.5 M and 1.7 s; METIS's
-    analysis costs 0.15 s and 0.63 s there, once per solve. At 756 tets both take 4 ms."""
+    analysis costs 0.15 s and 0.63 s there, once per pattern. At 756 tets both take 4 ms."""
 
     METIS_MIN = 2000
 
