@@ -79,7 +79,7 @@ def locate(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10,
     return tet, bary
 
 
-def _clearly_outside(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, rel: float = 1e-6) -> np.ndarray:
+def _clearly_outside(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, rel: float = 1e-5) -> np.ndarray:
     """Mask of the points outside the cage's boundary surface by more than ``rel`` × its
     bounding-box diagonal (ray-cast occupancy and distance, open3d)."""
     import open3d as o3d
@@ -96,7 +96,7 @@ def _clearly_outside(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, rel: float =
     dist = scene.compute_distance(Q).numpy()
     diag = float(np.linalg.norm(CV.max(axis=0) - CV.min(axis=0)))
     # float32 ray casting: keep everything within a generous band of the boundary
-    return ~inside & (dist > max(rel, 1e-5) * diag)
+    return ~inside & (dist > rel * diag)
 
 
 def barycentric_embedding(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10) -> sp.csr_matrix:
