@@ -77,20 +77,34 @@ def test_warm_seed_is_the_band_of_the_previous_solution():
     solver = get_solver("active")
     first = solver.solve(p)
     warm = first.info["warm"]
-    up, lo = block_slack(p, first.x)
-    band = (up < solver.seed_band) | (lo < solver.seed_band)
+    band = np.stack(block_slack(p, first.x)) < solver.seed_band    # (2, m): upper, lower
     assert np.array_equal(warm["band"], band) and warm["tight"].sum() <= band.sum()
     # seeded with the band, the same problem again needs one relaxation, on at least the band
     again = solver.solve(p, warm=warm)
-    expected = p.m if band.sum() > solver.full_frac * p.m else band.sum()
+    expected = 2 * p.m if (band.sum(axis=1) > solver.full_frac * p.m).any() else band.sum()
     assert again.info["solves"] == 1 and again.info["active"] >= expected
     assert again.objective == pytest.approx(first.objective, rel=1e-6)
     # a previous solution with no tight block seeds nothing, whatever its band: one sparse solve
     loose = instance("aaap", Space("bsi", 3.0), angle=10.0)
-    seed = {"m": loose.m, "tight": np.zeros(loose.m, bool), "band": np.ones(loose.m, bool),
+    seed = {"m": loose.m, "tight": np.zeros((2, loose.m), bool), "band": np.ones((2, loose.m), bool),
             "x": get_solver("active").solve(loose).x}
     res = solver.solve(loose, warm=seed)
     assert res.info["active"] == 0 and res.info["solves"] == 1
+
+
+def test_the_working_set_holds_bounds_not_tets():
+    # seeded with the bounds that bind at the minimizer (upper on some tets, lower on others),
+    # one relaxation on exactly those LMIs is exact: a tet's other LMI is not brought along
+    p = instance("aaap", Space("bsi", 1.2))
+    ref = get_solver("clarabel").solve(p)
+    seed = np.stack(block_slack(p, ref.x)) < 1e-3          # (2, m): upper, lower
+    assert seed[0].any() and seed[1].any() and not (seed[0] & seed[1]).all()
+    res = get_solver("active").solve(p, warm={"m": p.m, "tight": seed, "band": seed})
+    assert res.info["solves"] == 1
+    assert np.array_equal(res.info["warm"]["active"], seed)
+    assert res.info["active"] == seed.sum() < np.any(seed, axis=0).sum() * 2
+    assert res.info["certified"]
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)
 
 
 def test_turned_rotations_start_the_interior_point_further_inside():

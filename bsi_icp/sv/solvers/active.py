@@ -9,15 +9,20 @@ change the minimizer. The solver therefore
 2. re-fits the extra unknowns e (the bsi scale s, per-tet γ_j) with the map U fixed: for fixed
    A_j the bounds σmax(A_j) ≤ Γ_j(x) and λmin(sym R_jᵀA_j) ≥ γ_j(x) are *linear* in e, so this
    is a small LP/QP over all m blocks;
-3. measures every block at the result; the blocks that violate their bound (beyond
-   ``cert_tol``, relative) or come within ``near`` of it join S, and the loop repeats.
+3. measures every block at the result; the bounds that are violated (beyond ``cert_tol``,
+   relative) or come within ``near`` of their limit join S, and the loop repeats.
+
+S holds bounds, not tets: a tet's upper LMI (6×6, σmax ≤ Γ) and its lower LMI (3×3,
+λmin(sym RᵀA) ≥ γ) join separately. With k > 1 the two rarely bind at once (σmax/σmin would
+have to reach k²), so a tet pressing on one bound does not bring the other's LMI along.
 
 When step 3 finds no violator the point is feasible for the full problem. It is also optimal:
 when the objective does not involve the re-fitted extras (bsi, bcd), its value equals that of
 the relaxation, which is a lower bound of the full problem. When it does (lscm's Γ_j, γ_j,
 eqc's τ), the loop keeps adding blocks until the relaxation itself is feasible, which again
 makes it optimal. The blocks within ``seed_slack`` (relative) of their bound at the solution
-are returned in ``info['warm']`` and seed the next round's working set.
+are returned in ``info['warm']`` (``(2, m)`` bool: upper, lower) and seed the next round's
+working set.
 
 The returned point is certified from x (``problem.residuals``); bounds are tightened by a
 relative ``margin`` in the sub-solves so that the inner solver's tolerance cannot leave a
@@ -52,6 +57,21 @@ def block_slack(problem: StepProblem, x: np.ndarray, measures: dict | None = Non
         s[meas["det"] <= 0] = -np.inf
         lo[idx] = s
     return up, lo
+
+
+def _has_bounds(problem: StepProblem) -> np.ndarray:
+    """``(2, m)`` bool: which blocks have an upper (row 0) and a lower (row 1) bound."""
+    has = np.zeros((2, problem.m), dtype=bool)
+    for r, b in enumerate((problem.upper, problem.lower)):
+        if b is not None:
+            has[r, b.idx] = True
+    return has
+
+
+def _as_pair(mask, m: int) -> np.ndarray:
+    """A working-set mask as ``(2, m)`` (a per-tet ``(m,)`` mask applies to both bounds)."""
+    mask = np.asarray(mask, dtype=bool)
+    return np.broadcast_to(mask, (2, m)).copy() if mask.shape == (m,) else mask.copy()
 
 
 def _restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
@@ -90,17 +110,17 @@ class ActiveSetSolver:
         self.margin, self.near, self.cert_tol = margin, near, cert_tol
         self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
         self.seed_band, self.cold_turn = seed_band, cold_turn
-        # a working set above this fraction of the blocks becomes all of them: the inner solve
-        # costs about the same (the factor is over every vertex either way), and a second
-        # relaxation for the violators left out is saved
+        # a working set above this fraction of the blocks of one bound becomes every block of
+        # both: the inner solve costs about the same (the factor is over every vertex either
+        # way), and a second relaxation for the violators left out is saved
         self.full_frac = full_frac
 
     # ------------------------------------------------------------------ pieces
     def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
         import dataclasses
 
-        return dataclasses.replace(p, upper=_restrict(p.upper, keep, 1.0 - self.margin),
-                                   lower=_restrict(p.lower, keep, 1.0 + self.margin))
+        return dataclasses.replace(p, upper=_restrict(p.upper, keep[0], 1.0 - self.margin),
+                                   lower=_restrict(p.lower, keep[1], 1.0 + self.margin))
 
     def _extras(self, p: StepProblem) -> np.ndarray:
         """Columns of x outside U that some bound depends on."""
@@ -187,20 +207,21 @@ class ActiveSetSolver:
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         t0 = time.perf_counter()
         m = problem.m
-        keep = np.zeros(m, dtype=bool)
-        # seed: the blocks that were close to their bound at the previous solution (in its own
+        has = _has_bounds(problem)          # (2, m): upper and lower bounds that exist
+        keep = np.zeros((2, m), dtype=bool)
+        # seed: the bounds that were close to their limit at the previous solution (in its own
         # problem), and those close to it at the warm x in this one. Not the previous working
         # set: it only grows, and once the bounds loosen (k rises between ICP iterations) most
         # of it is slack; a solve on |S| blocks costs about |S|/m of a full one.
         if isinstance(warm, dict) and warm.get("m") == m:
-            tight = warm.get("tight", warm.get("active", keep))
+            tight = _as_pair(warm.get("tight", warm.get("active", keep)), m)
             # a wider band when some block was tight: one relaxation instead of two (17 010
-            # tets, warm bench rounds: 5 250 blocks in 1 solve, 4.4-5.7 s, against 2 900 + the
+            # tets, warm bench rounds: 5 250 tets in 1 solve, 4.4-5.7 s, against 2 900 + the
             # violators in 2 solves, 6.8-7.6 s); none when none was: one sparse solve then
-            keep |= warm.get("band", tight) if tight.any() else tight
+            keep |= _as_pair(warm.get("band", tight), m) if tight.any() else tight
         if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
-            up, lo = block_slack(problem, warm["x"])
-            keep |= (up < self.near) | (lo < self.near)
+            keep |= np.stack(block_slack(problem, warm["x"])) < self.near
+        keep &= has
         ecols = self._extras(problem)
         iters, solves, x = 0, 0, None
         tol = self.cert_tol
@@ -214,8 +235,12 @@ class ActiveSetSolver:
         if inner_warm is not None and mean_turn(problem, warm.get("R")) > self.cold_turn:
             inner_warm["start_shift"] = 0.5
         for outer in range(self.max_outer):
-            if keep.sum() > self.full_frac * m:
-                keep[:] = True
+            # a bound kept on more than full_frac of its blocks: the relaxation becomes the full
+            # problem (the factor then has the full pattern, and the other bound's LMIs cost less
+            # than the second relaxation they would save: 4 752-tet cold round, every upper LMI
+            # and the lower ones added as they bind, 45 iterations in 2 relaxations, against 19)
+            if np.any(keep.sum(axis=1) > self.full_frac * has.sum(axis=1)):
+                keep = has.copy()
             if not keep.any() and self._qp_ok(problem, ecols):
                 from .direct import qp_minimizer
 
@@ -231,7 +256,7 @@ class ActiveSetSolver:
                 inner_warm = {"x": x}
             solves += 1
             x_prev = x
-            if keep.all():
+            if np.array_equal(keep, has):
                 break
             scale = 1e-9 * max(1.0, abs(problem.objective(x)))
             xr = self._refit(problem, x, ecols)
@@ -241,19 +266,18 @@ class ActiveSetSolver:
                 if not viol.any() and problem.objective(xr) <= problem.objective(x) + scale:
                     x = xr  # feasible, with the relaxation's (lower-bound) objective: optimal
                     break
-            up, lo = block_slack(problem, x)
-            viol = (up < -tol) | (lo < -tol)
+            slack = np.stack(block_slack(problem, x))      # (2, m), +inf where no bound
+            viol = slack < -tol
             if not viol.any():
                 break  # the relaxation's own minimizer is feasible: optimal
-            add = (viol | (up < self.near) | (lo < self.near)) & ~keep
-            slack = np.minimum(up, lo)
-            slack[keep | add] = np.inf
+            add = (viol | (slack < self.near)) & ~keep
+            rest = np.where(keep | add, np.inf, slack).ravel()
             extra = int(self.grow * m)
-            if extra:  # also take the next-closest blocks, so that the loop ends in a few solves
-                order = np.argsort(slack)[:extra]
-                add[order[slack[order] < 0.05]] = True
+            if extra:  # also take the next-closest bounds, so that the loop ends in a few solves
+                order = np.argsort(rest)[:extra]
+                add.ravel()[order[rest[order] < 0.05]] = True
             if not add.any():
-                add = ~keep
+                add = has & ~keep
             keep |= add
         meas = problem.block_measures(x)
         r = problem.residuals(x, meas)
@@ -268,15 +292,15 @@ class ActiveSetSolver:
             r = problem.residuals(x, meas)
             worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
             certified = worst <= 1e-7 and r["min_det"] > 0
-            keep[:] = True
-        up, lo = block_slack(problem, x, meas)
-        tight = (up < self.seed_slack) | (lo < self.seed_slack)
-        band = (up < self.seed_band) | (lo < self.seed_band)
+            keep = has.copy()
+        slack = np.stack(block_slack(problem, x, meas))
+        tight = slack < self.seed_slack
+        band = slack < self.seed_band
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=iters,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": bool(certified),
-                                "active": int(keep.sum()), "blocks": int(m), "solves": solves,
+                                "active": int(keep.sum()), "blocks": int(has.sum()), "solves": solves,
                                 "fallbacks": self.fallbacks,
                                 "tight": int(tight.sum()),
                                 "warm": {"m": m, "active": keep.copy(), "tight": tight, "band": band,
