@@ -15,11 +15,22 @@ installed (it is the optional extra ``fast``).
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+
+# OpenBLAS's worker threads (CHOLMOD's BLAS) busy-wait 2^28 cycles (~0.1 s) after each call
+# before sleeping. The interior point runs its compiled block kernels right after each
+# factorization, on the same two cores, and the spinning threads halved their speed (17 010
+# tets: the predictor's kernels took 2-3× as long as the corrector's). 2^22 cycles (~2 ms)
+# keeps the threads awake between the factorization's own BLAS calls: a cold 17 010-tet round
+# took 7.5-7.7 s against 8.2-8.6 s (3 runs each; 2^20: 8.2 s, 2^24: 7.9 s; 2^4 slowed the
+# factorization itself by half). Read once, when CHOLMOD's OpenBLAS is loaded (the import
+# below); a value set by the user is kept.
+os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "22")
 
 try:  # optional: the extra ``fast`` (needs SuiteSparse's CHOLMOD; see scripts/setup_system.sh)
     from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, analyze
