@@ -321,8 +321,11 @@ def _sym(A):
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
-    ``threads``: numba threads for the block kernels (None: 1 below 10 000 tets, where thread
-    start-up and spinning beside other work cost more than they save, else all).
+    ``threads``: numba threads for the block kernels (None: 1 below ``THREADS_MIN`` tets, where
+    starting them costs more than they save, else all; measured with OpenBLAS's threads no
+    longer spinning after the factorization (:mod:`.spd`): a cold round on 2 threads against 1
+    took 1.81-1.89 s against 2.33-2.36 s at 4 752 tets and 0.24-0.26 s against 0.29-0.30 s at
+    756; before that change one thread was faster below 10 000 tets).
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
     bounds so that the residual left at ``tol`` cannot put a block outside its bound.
@@ -334,6 +337,7 @@ class IPMSolver:
     """
 
     name = "ipm"
+    THREADS_MIN = 500
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
@@ -350,7 +354,7 @@ class IPMSolver:
         from threadpoolctl import threadpool_limits
 
         before = numba.get_num_threads()
-        want = self.threads if self.threads is not None else (1 if problem.m < 10000 else before)
+        want = self.threads if self.threads is not None else (1 if problem.m < self.THREADS_MIN else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
             with threadpool_limits(limits={"libscipy_openblas": 1}):
