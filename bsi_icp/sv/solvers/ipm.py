@@ -26,7 +26,8 @@ with Cholesky factors S = L_s L_sᵀ, Y = L_y L_yᵀ and the SVD L_yᵀ L_s = U 
 R = L_s V Λ^{-1/2} gives Rᵀ Y R = R⁻¹ S R⁻ᵀ = Λ, W(u) = Rᵀ u R and W_nt = R Rᵀ.
 
 The iterates stay in the interior of the cones (step to 99 % of the boundary); the method
-stops when the relative primal residual, dual residual and gap are all ≤ ``tol``. Selection
+stops when the relative primal and dual residuals are ≤ ``tol`` and the gap is ≤ ``tol``
+relative to the objective in d or ≤ ``opt_tol`` relative to the full objective f(x). Selection
 equalities (hard handles) are eliminated; a problem with general equalities raises SolverError
 so that the caller can use clarabel.
 """
@@ -321,14 +322,21 @@ def _sym(A):
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
-    ``threads``: numba threads for the block kernels (None: 1 below ``THREADS_MIN`` tets, where
-    starting them costs more than they save, else all; measured with OpenBLAS's threads no
-    longer spinning after the factorization (:mod:`.spd`): a cold round on 2 threads against 1
-    took 1.81-1.89 s against 2.33-2.36 s at 4 752 tets and 0.24-0.26 s against 0.29-0.30 s at
-    756; before that change one thread was faster below 10 000 tets).
+    ``threads``: numba threads for the block kernels (None: 1 below ``THREADS_MIN`` LMI blocks,
+    where the factorization dominates and threads beside it cost more than they save, else
+    all). Measured with OpenBLAS's threads no longer spinning after the factorization
+    (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs each: 6.40-6.84 s with the
+    threshold at 4 000 blocks, 6.55-6.91 s at 500, 7.71-8.16 s on one thread throughout (the
+    full rounds, 9 504 blocks, 2.1-2.4 s on 2 threads against 2.6-3.0 s; the warm relaxations,
+    about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s on 2). At 17 010 tets the warm
+    relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads against 3.0-3.9 s on 1.
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
-    the warm iterate, as in the clarabel backend); ``margin``: relative tightening of the block
-    bounds so that the residual left at ``tol`` cannot put a block outside its bound.
+    the warm iterate, as in the clarabel backend); ``opt_tol``: the solve also stops once the
+    gap, which bounds f(x) − f*, is this small relative to |f(x)| (warm rounds, where the
+    objective in d is far below f: on the 4 752-tet bench's rounds 2 and 3, 14 and 12
+    iterations instead of 15 and 13; cold rounds, where it is far above, stop on ``tol``).
+    ``margin``: relative tightening of the block bounds so that the residual left at ``tol``
+    cannot put a block outside its bound.
     ``start_shift``: the least eigenvalue the starting slacks are shifted up to (None: 1e-2 from
     a warm iterate, which keeps it, 0.5 from a cold start or after the rotations turned by more
     than ``cold_turn``; see :meth:`_start_shift`; measured on the 4 752-tet bench instance:
@@ -337,12 +345,13 @@ class IPMSolver:
     """
 
     name = "ipm"
-    THREADS_MIN = 500
+    THREADS_MIN = 4000  # LMI blocks
 
-    def __init__(self, tol: float = 1e-8, max_iter: int = 80, margin: float = 1e-7,
+    def __init__(self, tol: float = 1e-8, opt_tol: float = 1e-7, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
                  threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
+        self.opt_tol = opt_tol
         self.start_shift, self.cold_turn = start_shift, cold_turn
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
         self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
@@ -354,7 +363,8 @@ class IPMSolver:
         from threadpoolctl import threadpool_limits
 
         before = numba.get_num_threads()
-        want = self.threads if self.threads is not None else (1 if problem.m < self.THREADS_MIN else before)
+        blocks = sum(len(b.idx) for b in (problem.upper, problem.lower) if b is not None)
+        want = self.threads if self.threads is not None else (1 if blocks < self.THREADS_MIN else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
             with threadpool_limits(limits={"libscipy_openblas": 1}):
@@ -404,6 +414,7 @@ class IPMSolver:
         q = np.asarray(problem.q, dtype=float) + P @ x_ref
         mag = max(np.abs(P.data).max() if P.nnz else 0.0, np.abs(q).max() if N else 0.0, 1e-300)
         P, q = P / mag, q / mag
+        f_ref = problem.objective(x_ref) / mag    # f(x_ref + d) = mag (f_ref + ½dᵀPd + qᵀd)
         groups = _groups(problem, x_ref, self.margin)
         Ain = sp.csr_matrix(problem.Ain) if problem.Ain is not None and problem.Ain.shape[0] else None
         hin = (np.asarray(problem.bin, dtype=float) - Ain @ x_ref) if Ain is not None else np.zeros(0)
@@ -467,10 +478,11 @@ class IPMSolver:
             pres = max([np.abs(r).max() for r in rz] + [np.abs(rz_in).max(initial=0.0)]) / hscale
             dres = np.abs(rx[free]).max(initial=0.0) / qscale
             rgap = gap / max(1.0, abs(pobj))
+            fgap = gap / max(abs(f_ref + pobj), 1e-300)   # relative to the full objective f(x)
             history.append((pres, dres, rgap))
             if self.verbose:
-                print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e}")
-            if pres <= self.tol and dres <= self.tol and rgap <= self.tol:
+                print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
+            if pres <= self.tol and dres <= self.tol and (rgap <= self.tol or fgap <= self.opt_tol):
                 status = "solved"
                 break
             if it > 25 and pres > 1e3 * self.tol and pres > 0.5 * history[-11][0]:
