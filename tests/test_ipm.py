@@ -108,3 +108,15 @@ def test_step_length_is_a_safe_bound_of_the_exact_one():
         assert _max_step(lam, D, 0.5 * a) == 0.5 * a
         # every block stays PSD at the returned step
         assert np.linalg.eigvalsh(np.eye(p) + a * E)[:, 0].min() >= -1e-12
+
+
+def test_opt_tol_bounds_the_objective_relative_to_f():
+    # the gap bounds f(x) − f*: stopping at opt_tol relative to |f| leaves f within that of f*
+    p = instance("aaap", Space("bsi", 1.2))
+    ref = get_solver("clarabel").solve(p)
+    loose = IPMSolver(opt_tol=1e-3).solve(p)
+    tight = IPMSolver(opt_tol=0.0).solve(p)
+    assert loose.iterations < tight.iterations
+    assert 0.0 <= (loose.objective - ref.objective) / abs(ref.objective) <= 1e-3 + 1e-6
+    assert tight.objective == pytest.approx(ref.objective, rel=1e-6)
+    assert loose.info["certified"] and tight.info["certified"]
