@@ -154,12 +154,14 @@ class _Assembler:
                                       np.ascontiguousarray(c, dtype=np.int64))
 
         self.P_data = np.bincount(pos(Pc.row, Pc.col), Pc.data, minlength=self.nnz).astype(float)
-        self.g_pos = []
+        # positions of every distinct column list; g_of[j]: the one group j scatters to
+        self.g_pos, self.g_of = [], []
         for g, same in zip(groups, g_src):
             if same is not None:
-                self.g_pos.append(self.g_pos[same])
+                self.g_of.append(self.g_of[same])
                 continue
             # entry [i, c, e] of a block's local matrix: row cols[i, c], column cols[i, e]
+            self.g_of.append(len(self.g_pos))
             self.g_pos.append(pos(np.repeat(g.cols, g.nl, axis=1).ravel(), np.tile(g.cols, (1, g.nl)).ravel()))
         if Ain is not None:
             self.in_pos = pos(A.indices[pi], A.indices[pj])
@@ -167,13 +169,11 @@ class _Assembler:
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
         data = self.P_data.copy()
-        summed = {}  # groups on the same positions (upper and lower LMIs of the same tets): one scatter
-        for pos, L in zip(self.g_pos, locals_):
-            if id(pos) in summed:
-                summed[id(pos)][1] = summed[id(pos)][1] + L  # a new array: L stays the caller's
-            else:
-                summed[id(pos)] = [pos, L]
-        for pos, L in summed.values():
+        # groups on the same positions (upper and lower LMIs of the same tets): one scatter
+        summed = [None] * len(self.g_pos)
+        for j, L in zip(self.g_of, locals_):
+            summed[j] = L if summed[j] is None else summed[j] + L  # a new array: L stays the caller's
+        for pos, L in zip(self.g_pos, summed):
             data += np.bincount(pos, L.ravel(), minlength=self.nnz)
         if self.Ain is not None and Din is not None:
             data += np.bincount(self.in_pos, self.in_coef * Din[self.in_row], minlength=self.nnz)
