@@ -90,6 +90,23 @@ def test_group_matrices_and_adjoint_match_the_dense_definition(upper):
     np.testing.assert_allclose(g.adjoint(U), adj, atol=1e-12)
 
 
+@pytest.mark.parametrize("upper", [True, False])
+def test_local_schur_assembles_the_dense_reduced_matrix(upper):
+    """Σ_i (scatter of the block's local matrix) = Zᵀ diag(H_i) Z, (H_i)_ab = tr(C_a G_i C_b G_i)."""
+    g, Z, z0, C, shared, rng = _dense_group(upper)
+    A = rng.standard_normal((g.k, g.p, g.p))
+    G = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(g.p)
+    Cb = np.broadcast_to(C, (g.k,) + C.shape) if shared else C
+    H = np.einsum("kija,kjl,klmb,kmi->kab", Cb, G, Cb, G)
+    Zd = Z.toarray().reshape(g.k, 10, -1)
+    ref = np.einsum("kan,kab,kbm->nm", Zd, H, Zd)
+    loc = g.local_schur(G)
+    out = np.zeros_like(ref)
+    for i in range(g.k):  # test-side scatter; padded columns carry zeros
+        np.add.at(out, (g.cols[i][:, None], g.cols[i][None, :]), loc[i])
+    np.testing.assert_allclose(out, ref, atol=1e-10 * np.abs(ref).max())
+
+
 def test_step_length_is_a_safe_bound_of_the_exact_one():
     from bsi_icp.sv.solvers.ipm import _max_step
 

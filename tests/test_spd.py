@@ -57,3 +57,36 @@ def test_cholmod_orderings_solve_the_same_system(ordering):
     auto = SPDFactor(K)
     assert auto.ordering == ("metis" if K.shape[0] >= SPDFactor.METIS_MIN else "amd")
     assert np.abs(auto.solve(b) - f.solve(b)).max() < 1e-9
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lower_triangle_alone_gives_the_full_matrix_solve(backend):
+    rng = np.random.default_rng(2)
+    K = _laplacian_3d(8, 0.5)
+    b = rng.standard_normal(K.shape[0])
+    f = SPDFactor(sp.tril(K, format="csc"), backend=backend, lower=True)
+    assert np.abs(K @ f.solve(b) - b).max() < 1e-9
+    f.refactor(sp.tril(2.0 * K, format="csc"))
+    assert np.abs(2.0 * K @ f.solve(b) - b).max() < 1e-9
+
+
+@pytest.mark.parametrize("where", ["middle", "last"])
+def test_bordered_factor_splits_a_dense_column_of_a_lower_triangle(where):
+    from bsi_icp.sv.solvers.ipm import BorderedFactor
+
+    rng = np.random.default_rng(3)
+    L = _laplacian_3d(6, 1.0)
+    n = L.shape[0]
+    u = rng.standard_normal(n)                   # a bound variable coupled to every unknown
+    K = sp.bmat([[L, sp.csc_matrix(u[:, None])],
+                 [sp.csc_matrix(u[None, :]), sp.csc_matrix([[2.0 * u @ u + 5.0]])]], format="csc")
+    # last, its lower-triangle column holds only the diagonal (its row holds the rest)
+    at = n // 2 if where == "middle" else n
+    perm = np.r_[np.arange(at), n, np.arange(at, n)]
+    K = sp.csc_matrix(K[perm][:, perm])
+    f = BorderedFactor(sp.tril(K, format="csc"))
+    assert list(f.d_idx) == [at]
+    b = rng.standard_normal(n + 1)
+    assert np.abs(K @ f.solve(b) - b).max() < 1e-9
+    f.refactor(sp.tril(3.0 * K, format="csc"))
+    assert np.abs(3.0 * K @ f.solve(b) - b).max() < 1e-9

@@ -50,7 +50,8 @@ from .spd import SPDFactor
 class _Group:
     """The LMI blocks of one kind: C (k, p, p, nz) coefficients (``shared``: one (p, p, nz)
     tensor for all blocks), Z (k·nz, N), z0 (k, nz); each block's rows of Z are written as
-    ``E (k, nz, nl) @ x[cols (k, nl)]`` (its nl local unknowns) for the compiled assembly."""
+    ``E_i x[cols_i]`` over its nl local unknowns ``cols (k, nl)``, E_i by the nonzeros of its
+    rows (``ecol, evals (k, nz, w)``), for the compiled kernels."""
 
     def __init__(self, C: np.ndarray, shared: bool, Z: sp.csr_matrix, z0: np.ndarray):
         self.C, self.shared = np.ascontiguousarray(C), shared
@@ -80,8 +81,8 @@ class _Group:
         from . import ipm_kernels as kern
 
         Z = self.Z
-        self.cols, self.E = kern.local_columns(Z.indptr.astype(np.int64), Z.indices.astype(np.int64),
-                                               Z.data.astype(float), self.nz, self.k)
+        self.cols, self.ecol, self.evals = kern.local_columns(Z.indptr.astype(np.int64), Z.indices.astype(np.int64),
+                                                              Z.data.astype(float), self.nz, self.k)
         self.nl = self.cols.shape[1]
         self.N = Z.shape[1]
 
@@ -89,15 +90,15 @@ class _Group:
         """The blocks' matrices Σ_a C_a (Z_i d + z0_i)_a (k, p, p) (without z0: ``affine=False``)."""
         from . import ipm_kernels as kern
 
-        return kern.block_matrices(self.c_rows, self.c_cols, self.c_vals, self.shared, self.E,
-                                   self.cols, self.z0, np.ascontiguousarray(d, dtype=float), affine, self.p)
+        return kern.block_matrices(self.c_rows, self.c_cols, self.c_vals, self.shared, self.ecol,
+                                   self.evals, self.cols, self.z0, np.ascontiguousarray(d, dtype=float), affine, self.p)
 
     def adjoint(self, U: np.ndarray) -> np.ndarray:
         """Zᵀ [tr(C_a U_i)]_ia: the x-space image of block matrices ``U (k, p, p)``."""
         from . import ipm_kernels as kern
 
-        w = kern.block_adjoint(self.c_rows, self.c_cols, self.c_vals, self.shared, self.E,
-                               np.ascontiguousarray(U, dtype=float))
+        w = kern.block_adjoint(self.c_rows, self.c_cols, self.c_vals, self.shared, self.ecol,
+                               self.evals, self.nl, np.ascontiguousarray(U, dtype=float))
         return np.bincount(self.cols.ravel(), w.ravel(), minlength=self.N)
 
     def local_schur(self, G: np.ndarray) -> np.ndarray:
@@ -105,20 +106,23 @@ class _Group:
         from . import ipm_kernels as kern
 
         return kern.local_schur(self.c_rows, self.c_cols, self.c_vals, self.shared,
-                                np.ascontiguousarray(G), self.E)
+                                np.ascontiguousarray(G), self.ecol, self.evals, self.nl)
 
 
 class _Assembler:
-    """K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain on a pattern fixed once (CSC data by bincount).
+    """The lower triangle of K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i + Ainᵀ D Ain, in CSC on a pattern
+    fixed once (CHOLMOD reads only the lower triangle: :mod:`.spd`).
 
     The pattern is the union of P's, every block's local unknowns × local unknowns and the
     linear rows' pairs, built by sparse products of incidence matrices; every contribution's
-    position in it is found by a compiled binary search (no sort of the ≈ 170 entries per block)."""
+    position in it is found once by a compiled binary search (−1 for the entries above the
+    diagonal), and each iteration scatters the blocks' local matrices into the data array with
+    one compiled pass per group."""
 
     def __init__(self, P: sp.csr_matrix, groups: list, Ain: sp.csr_matrix | None, N: int):
         from . import ipm_kernels as kern
 
-        Pc = P.tocoo()
+        Pc = sp.tril(P).tocoo()
         pattern = abs(sp.csc_matrix(P)) + sp.identity(N, format="csc")
         # groups over the same blocks (the upper and lower LMIs of one working set) share
         # their local column lists, hence their positions: computed once
@@ -141,8 +145,10 @@ class _Assembler:
             rep = np.diff(A.indptr)[rid]                 # each nonzero pairs with its row's
             pi = np.repeat(np.arange(A.nnz), rep)
             pj = A.indptr[rid[pi]] + np.arange(len(pi)) - np.repeat(np.cumsum(rep) - rep, rep)
+            low = A.indices[pi] >= A.indices[pj]
+            pi, pj = pi[low], pj[low]
             self.in_row, self.in_coef = rid[pi], A.data[pi] * A.data[pj]
-        pattern = sp.csc_matrix(pattern)
+        pattern = sp.csc_matrix(sp.tril(pattern))
         pattern.sort_indices()
         self.N, self.nnz = N, pattern.nnz
         self.indices = pattern.indices.astype(np.int32)
@@ -150,8 +156,11 @@ class _Assembler:
         ip, ix = pattern.indptr.astype(np.int64), pattern.indices.astype(np.int64)
 
         def pos(r, c):
-            return kern.csc_positions(ip, ix, np.ascontiguousarray(r, dtype=np.int64),
-                                      np.ascontiguousarray(c, dtype=np.int64))
+            r = np.ascontiguousarray(r, dtype=np.int64)
+            c = np.ascontiguousarray(c, dtype=np.int64)
+            out = kern.csc_positions(ip, ix, r, c)
+            out[r < c] = -1     # above the diagonal: not stored
+            return out
 
         self.P_data = np.bincount(pos(Pc.row, Pc.col), Pc.data, minlength=self.nnz).astype(float)
         # positions of every distinct column list; g_of[j]: the one group j scatters to
@@ -168,13 +177,12 @@ class _Assembler:
         self.diag_pos = pos(np.arange(N), np.arange(N))
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
+        """The lower triangle of K (CSC) from the groups' local matrices (k, nl, nl)."""
+        from . import ipm_kernels as kern
+
         data = self.P_data.copy()
-        # groups on the same positions (upper and lower LMIs of the same tets): one scatter
-        summed = [None] * len(self.g_pos)
         for j, L in zip(self.g_of, locals_):
-            summed[j] = L if summed[j] is None else summed[j] + L  # a new array: L stays the caller's
-        for pos, L in zip(self.g_pos, summed):
-            data += np.bincount(pos, L.ravel(), minlength=self.nnz)
+            kern.scatter_add(data, self.g_pos[j], np.ascontiguousarray(L).reshape(-1))
         if self.Ain is not None and Din is not None:
             data += np.bincount(self.in_pos, self.in_coef * Din[self.in_row], minlength=self.nnz)
         data[self.diag_pos] += reg
@@ -204,31 +212,39 @@ def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Gro
 
 
 class BorderedFactor:
-    """Solve K y = r for sparse SPD K whose few dense columns (a bound variable shared by every
-    block, like the bsi scale s) are split off: K = [[A, B], [Bᵀ, C]] with A sparse, factored
-    by :class:`.spd.SPDFactor` (CHOLMOD, or SuperLU without scikit-sparse), and the small dense
-    Schur complement C − Bᵀ A⁻¹ B by Cholesky. A dense column makes the sparse factor several
-    times costlier (SuperLU on a 5 000-tet interior cage: 0.95 s with it, 0.24 s without).
-    The split and the symbolic analysis are made once; ``refactor`` takes new values on the
-    same pattern (every iteration of one solve)."""
+    """Solve K y = r for sparse SPD K, given by its lower triangle (CSC), whose few dense
+    columns (a bound variable shared by every block, like the bsi scale s) are split off:
+    K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (CHOLMOD, or
+    SuperLU without scikit-sparse), and the small dense Schur complement C − Bᵀ A⁻¹ B by
+    Cholesky. A dense column makes the sparse factor several times costlier (SuperLU on a
+    5 000-tet interior cage: 0.95 s with it, 0.24 s without). The split and the symbolic
+    analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
+    of one solve)."""
 
     def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0):
         K = sp.csc_matrix(K)
-        deg = np.diff(K.indptr)
         n = K.shape[0]
+        # degree of each unknown in the full symmetric pattern: its column and its row of the
+        # lower triangle, the diagonal counted once
+        deg = np.diff(K.indptr) + np.bincount(K.indices, minlength=n) - 1
         dense = deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 else np.zeros(n, bool)
         self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
         self.spd = None
         self._pattern = (K.indptr.copy(), K.indices.copy())
         if len(self.d_idx):
             # the three parts' values are fixed positions in K's data: found once by slicing a
-            # copy of K that holds positions as values (K's pattern is fixed for the solve)
+            # copy of K that holds positions as values (K's pattern is fixed for the solve).
+            # A principal submatrix of a lower triangle is a lower triangle; an entry of B or C
+            # lies in K's column or row of the dense unknown, whichever is below the diagonal
             Kp = sp.csc_matrix((np.arange(K.nnz, dtype=float) + 1.0, K.indices, K.indptr), shape=K.shape)
             A = Kp[self.s_idx][:, self.s_idx].tocsc()
             A.sort_indices()
             self._A = (A.indices, A.indptr, A.shape, A.data.astype(np.int64) - 1)
-            self._B = (Kp[self.s_idx][:, self.d_idx].toarray().astype(np.int64) - 1)
-            self._C = (Kp[self.d_idx][:, self.d_idx].toarray().astype(np.int64) - 1)
+            Kt = Kp.T.tocsc()
+            self._B = ((Kp[self.s_idx][:, self.d_idx] + Kt[self.s_idx][:, self.d_idx]).toarray()
+                       .astype(np.int64) - 1)
+            Cl = Kp[self.d_idx][:, self.d_idx].toarray()
+            self._C = (Cl + np.tril(Cl, -1).T).astype(np.int64) - 1
         self.refactor(K)
 
     def same_pattern(self, K: sp.csc_matrix) -> bool:
@@ -252,7 +268,7 @@ class BorderedFactor:
         else:
             A = K
         if self.spd is None:
-            self.spd = SPDFactor(A)
+            self.spd = SPDFactor(A, lower=True)
         else:
             self.spd.refactor(A)
         if len(self.d_idx):

@@ -202,17 +202,20 @@ def min_scaled_eig(lam, D, alpha):
 
 
 @njit(parallel=True, cache=True)
-def local_schur(rows, cols, vals, shared, G, E):
+def local_schur(rows, cols, vals, shared, G, ecol, evals, nl):
     """Eᵢᵀ Hᵢ Eᵢ per block (k, nl, nl): the block's contribution to the reduced Newton matrix
-    over its nl local unknowns (``E (k, nz, nl)``: its rows of Z), with
-    (Hᵢ)_ab = tr(C_a G C_b G) = Σ C_a[r,c] C_b[u,v] G[c,u] G[v,r] (G = W_nt⁻¹, (k, p, p)).
+    over its nl local unknowns, with (Hᵢ)_ab = tr(C_a G C_b G) = Σ C_a[r,c] C_b[u,v] G[c,u]
+    G[v,r] (G = W_nt⁻¹, (k, p, p)). Eᵢ (its rows of Z over the local unknowns) is given by
+    the nonzeros of each row, ``ecol, evals (k, nz, w)`` (zero-padded): a Jacobian entry depends
+    on few vertex coordinates (2 to 4), so Hᵢ Eᵢ and Eᵢᵀ(HᵢEᵢ) cost nz²·w and nz·w·nl instead
+    of nz²·nl and nz·nl².
 
     C_a is given by its nonzeros: ``rows, cols (nz, t)`` (−1 pads) and ``vals (1 or k, nz, t)``.
     """
     k, p, _ = G.shape
     nz, t = rows.shape
-    nl = E.shape[2]
-    out = np.empty((k, nl, nl))
+    w = ecol.shape[2]
+    out = np.zeros((k, nl, nl))
     stride = 0 if shared else 1
     for i in prange(k):
         ci = i * stride
@@ -233,20 +236,23 @@ def local_schur(rows, cols, vals, shared, G, E):
                         s += v1 * vals[ci, b, f] * G[i, c1, r2] * G[i, cols[b, f], r1]
                 H[a, b] = s
                 H[b, a] = s
-        HE = np.zeros((nz, nl))
-        for a in range(nz):
-            for c in range(nl):
-                acc = 0.0
-                for b in range(nz):
-                    acc += H[a, b] * E[i, b, c]
-                HE[a, c] = acc
-        for c in range(nl):
-            for d in range(c, nl):
-                acc = 0.0
+        HE = np.zeros((nz, nl))      # H E: column b of H times row b of E
+        for b in range(nz):
+            for j in range(w):
+                v = evals[i, b, j]
+                if v == 0.0:
+                    continue
+                c = ecol[i, b, j]
                 for a in range(nz):
-                    acc += E[i, a, c] * HE[a, d]
-                out[i, c, d] = acc
-                out[i, d, c] = acc
+                    HE[a, c] += H[a, b] * v
+        for a in range(nz):          # Eᵀ (H E): row a of E times row a of H E
+            for j in range(w):
+                v = evals[i, a, j]
+                if v == 0.0:
+                    continue
+                c = ecol[i, a, j]
+                for d in range(nl):
+                    out[i, c, d] += v * HE[a, d]
     return out
 
 
@@ -339,11 +345,12 @@ def direction_blocks(Rinv, X, r, Mdd):
 
 
 @njit(parallel=True, cache=True)
-def block_matrices(rows, ccols, vals, shared, E, cols, z0, x, affine, p):
+def block_matrices(rows, ccols, vals, shared, ecol, evals, cols, z0, x, affine, p):
     """M_i = Σ_a C_ia z_ia per block (k, p, p), z_i = E_i x[cols_i] (+ z0_i if ``affine``):
-    the blocks' matrices at x from their local rows of Z (``E (k, nz, nl)``, ``cols (k, nl)``)
-    and the nonzeros of the coefficient matrices (as in :func:`local_schur`)."""
-    k, nz, nl = E.shape
+    the blocks' matrices at x from their local rows of Z (the nonzeros ``ecol, evals (k, nz,
+    w)`` of E_i over the local unknowns ``cols (k, nl)``) and the nonzeros of the coefficient
+    matrices (as in :func:`local_schur`)."""
+    k, nz, w = ecol.shape
     t = rows.shape[1]
     stride = 0 if shared else 1
     out = np.zeros((k, p, p))
@@ -351,8 +358,8 @@ def block_matrices(rows, ccols, vals, shared, E, cols, z0, x, affine, p):
         ci = i * stride
         for a in range(nz):
             za = z0[i, a] if affine else 0.0
-            for c in range(nl):
-                za += E[i, a, c] * x[cols[i, c]]
+            for j in range(w):
+                za += evals[i, a, j] * x[cols[i, ecol[i, a, j]]]
             if za == 0.0:
                 continue
             for e in range(t):
@@ -364,10 +371,10 @@ def block_matrices(rows, ccols, vals, shared, E, cols, z0, x, affine, p):
 
 
 @njit(parallel=True, cache=True)
-def block_adjoint(rows, ccols, vals, shared, E, U):
+def block_adjoint(rows, ccols, vals, shared, ecol, evals, nl, U):
     """Local adjoint w_i = E_iᵀ [tr(C_ia U_i)]_a (k, nl) of block matrices ``U (k, p, p)``;
     the x-space image is the scatter-add of w over the blocks' columns."""
-    k, nz, nl = E.shape
+    k, nz, w = ecol.shape
     t = rows.shape[1]
     stride = 0 if shared else 1
     out = np.zeros((k, nl))
@@ -382,8 +389,8 @@ def block_adjoint(rows, ccols, vals, shared, E, U):
                 ta += vals[ci, a, e] * U[i, r, ccols[a, e]]
             if ta == 0.0:
                 continue
-            for c in range(nl):
-                out[i, c] += E[i, a, c] * ta
+            for j in range(w):
+                out[i, ecol[i, a, j]] += evals[i, a, j] * ta
     return out
 
 
@@ -417,13 +424,20 @@ def _block_columns(indptr, indices, i, nz):
 @njit(cache=True)
 def local_columns(indptr, indices, data, nz, k):
     """The distinct columns of each block's nz rows of a CSR matrix (sorted indices), padded
-    with the block's first column, and the block's rows over them: (cols (k, nl), E (k, nz, nl))."""
+    with the block's first column, and the block's rows over them by their nonzeros:
+    (cols (k, nl), ecol (k, nz, w), evals (k, nz, w)); row a of block i is Σ_j evals[i, a, j]
+    e_{ecol[i, a, j]} over the local unknowns (zero-padded, w the most nonzeros of a row)."""
     counts = np.zeros(k, dtype=np.int64)
+    w = 1
     for i in range(k):
         counts[i] = len(_block_columns(indptr, indices, i, nz))
+        for a in range(nz):
+            r = i * nz + a
+            w = max(w, indptr[r + 1] - indptr[r])
     nl = counts.max() if k else 0
     cols = np.zeros((k, nl), dtype=np.int64)
-    E = np.zeros((k, nz, nl))
+    ecol = np.zeros((k, nz, w), dtype=np.int64)
+    evals = np.zeros((k, nz, w))
     for i in range(k):
         u = _block_columns(indptr, indices, i, nz)
         n = len(u)
@@ -431,9 +445,18 @@ def local_columns(indptr, indices, data, nz, k):
         cols[i, n:] = u[0] if n else 0
         for a in range(nz):
             r = i * nz + a
+            j = 0
             for q in range(indptr[r], indptr[r + 1]):
-                E[i, a, np.searchsorted(u, indices[q])] += data[q]
-    return cols, E
+                c = np.searchsorted(u, indices[q])
+                # a CSR row with a repeated column (not canonical) sums into one entry
+                jj = 0
+                while jj < j and ecol[i, a, jj] != c:
+                    jj += 1
+                if jj == j:
+                    ecol[i, a, j] = c
+                    j += 1
+                evals[i, a, jj] += data[q]
+    return cols, ecol, evals
 
 
 @njit(parallel=True, cache=True)
@@ -454,3 +477,12 @@ def csc_positions(indptr, indices, rows, cols):
         out[j] = lo
     return out
 
+
+
+@njit(cache=True)
+def scatter_add(data, pos, vals):
+    """data[pos[j]] += vals[j] for every j with pos[j] ≥ 0 (serial: positions repeat)."""
+    for j in range(pos.shape[0]):
+        q = pos[j]
+        if q >= 0:
+            data[q] += vals[j]
