@@ -80,7 +80,8 @@ def test_bordered_factor_splits_a_dense_column_of_a_lower_triangle(where):
     u = rng.standard_normal(n)                   # a bound variable coupled to every unknown
     K = sp.bmat([[L, sp.csc_matrix(u[:, None])],
                  [sp.csc_matrix(u[None, :]), sp.csc_matrix([[2.0 * u @ u + 5.0]])]], format="csc")
-    # last, its lower-triangle column holds only the diagonal (its row holds the rest)
+    # the dense unknown in the middle or last; last, its lower-triangle column holds only the
+    # diagonal and its row the rest, so its degree must count both
     at = n // 2 if where == "middle" else n
     perm = np.r_[np.arange(at), n, np.arange(at, n)]
     K = sp.csc_matrix(K[perm][:, perm])
