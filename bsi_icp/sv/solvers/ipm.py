@@ -57,7 +57,7 @@ class _Group:
         self.C, self.shared = np.ascontiguousarray(C), shared
         self.p, self.nz = C.shape[-3], C.shape[-1]
         self.Z = sp.csr_matrix(Z)
-        self.Z.sort_indices()
+        self.Z.sum_duplicates()  # canonical: sorted rows, each column once
         self.k = self.Z.shape[0] // self.nz
         self.z0 = np.ascontiguousarray(z0.reshape(self.k, self.nz), dtype=float)
         self._local()

@@ -423,10 +423,11 @@ def _block_columns(indptr, indices, i, nz):
 
 @njit(cache=True)
 def local_columns(indptr, indices, data, nz, k):
-    """The distinct columns of each block's nz rows of a CSR matrix (sorted indices), padded
-    with the block's first column, and the block's rows over them by their nonzeros:
-    (cols (k, nl), ecol (k, nz, w), evals (k, nz, w)); row a of block i is Σ_j evals[i, a, j]
-    e_{ecol[i, a, j]} over the local unknowns (zero-padded, w the most nonzeros of a row)."""
+    """The distinct columns of each block's nz rows of a canonical CSR matrix (sorted indices,
+    no column twice in a row), padded with the block's first column, and the block's rows over
+    them by their nonzeros: (cols (k, nl), ecol (k, nz, w), evals (k, nz, w)); row a of block i
+    is Σ_j evals[i, a, j] e_{ecol[i, a, j]} over the local unknowns (zero-padded, w the most
+    nonzeros of a row)."""
     counts = np.zeros(k, dtype=np.int64)
     w = 1
     for i in range(k):
@@ -445,17 +446,9 @@ def local_columns(indptr, indices, data, nz, k):
         cols[i, n:] = u[0] if n else 0
         for a in range(nz):
             r = i * nz + a
-            j = 0
-            for q in range(indptr[r], indptr[r + 1]):
-                c = np.searchsorted(u, indices[q])
-                # a CSR row with a repeated column (not canonical) sums into one entry
-                jj = 0
-                while jj < j and ecol[i, a, jj] != c:
-                    jj += 1
-                if jj == j:
-                    ecol[i, a, j] = c
-                    j += 1
-                evals[i, a, jj] += data[q]
+            for j, q in enumerate(range(indptr[r], indptr[r + 1])):
+                ecol[i, a, j] = np.searchsorted(u, indices[q])
+                evals[i, a, j] = data[q]
     return cols, ecol, evals
 
 
@@ -476,7 +469,6 @@ def csc_positions(indptr, indices, rows, cols):
                 hi = mid
         out[j] = lo
     return out
-
 
 
 @njit(cache=True)
