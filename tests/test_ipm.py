@@ -101,10 +101,39 @@ def test_local_schur_assembles_the_dense_reduced_matrix(upper):
     Zd = Z.toarray().reshape(g.k, 10, -1)
     ref = np.einsum("kan,kab,kbm->nm", Zd, H, Zd)
     loc = g.local_schur(G)
+    assert loc.shape == (g.k, g.nl * (g.nl + 1) // 2)   # packed lower triangles
+    c, e = np.tril_indices(g.nl)
     out = np.zeros_like(ref)
-    for i in range(g.k):  # test-side scatter; padded columns carry zeros
-        np.add.at(out, (g.cols[i][:, None], g.cols[i][None, :]), loc[i])
+    for i in range(g.k):  # test-side scatter of each pair once, both ways; padded columns carry zeros
+        a, b = g.cols[i][c], g.cols[i][e]
+        np.add.at(out, (a, b), loc[i])
+        off = a != b
+        np.add.at(out, (b[off], a[off]), loc[i][off])
     np.testing.assert_allclose(out, ref, atol=1e-10 * np.abs(ref).max())
+
+
+def test_assembled_lower_triangle_matches_the_dense_reduced_matrix():
+    """_Assembler's lower triangle of K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i (+ reg I) is that of the
+    dense sum, for an upper and a lower group over the same unknowns."""
+    from bsi_icp.sv.solvers.ipm import _Assembler
+
+    groups, Hs = [], []
+    for upper in (True, False):
+        g, Z, z0, C, shared, rng = _dense_group(upper)
+        A = rng.standard_normal((g.k, g.p, g.p))
+        G = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(g.p)
+        Cb = np.broadcast_to(C, (g.k,) + C.shape) if shared else C
+        H = np.einsum("kija,kjl,klmb,kmi->kab", Cb, G, Cb, G)
+        Zd = Z.toarray().reshape(g.k, 10, -1)
+        Hs.append((np.einsum("kan,kab,kbm->nm", Zd, H, Zd), g.local_schur(G)))
+        groups.append(g)
+    N = groups[0].N
+    P = sp.random(N, N, density=0.1, random_state=8)
+    P = sp.csr_matrix(P + P.T)
+    asm = _Assembler(P, groups, None, N)
+    K = asm.matrix([loc for _, loc in Hs], None, 1e-3)
+    ref = P.toarray() + sum(h for h, _ in Hs) + 1e-3 * np.eye(N)
+    np.testing.assert_allclose(K.toarray(), np.tril(ref), atol=1e-10 * np.abs(ref).max())
 
 
 def test_step_length_is_a_safe_bound_of_the_exact_one():
@@ -112,8 +141,8 @@ def test_step_length_is_a_safe_bound_of_the_exact_one():
 
     rng = np.random.default_rng(7)
     for p in (3, 6):
-        lam = rng.uniform(0.1, 2.0, (200, p))
-        D = rng.standard_normal((200, p, p))
+        lam = rng.uniform(0.1, 2.0, (2000, p))   # several chunks of the kernel's running step
+        D = rng.standard_normal((2000, p, p))
         D = D + D.transpose(0, 2, 1)
         s = 1.0 / np.sqrt(lam)
         E = s[:, :, None] * D * s[:, None, :]

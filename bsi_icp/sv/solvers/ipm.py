@@ -34,6 +34,7 @@ so that the caller can use clarabel.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -85,6 +86,7 @@ class _Group:
                                                               Z.data.astype(float), self.nz, self.k)
         self.nl = self.cols.shape[1]
         self.N = Z.shape[1]
+        self.cols_flat = self.cols.reshape(-1)
 
     def M(self, d: np.ndarray, affine: bool = True) -> np.ndarray:
         """The blocks' matrices Σ_a C_a (Z_i d + z0_i)_a (k, p, p) (without z0: ``affine=False``)."""
@@ -99,10 +101,13 @@ class _Group:
 
         w = kern.block_adjoint(self.c_rows, self.c_cols, self.c_vals, self.shared, self.ecol,
                                self.evals, self.nl, np.ascontiguousarray(U, dtype=float))
-        return np.bincount(self.cols.ravel(), w.ravel(), minlength=self.N)
+        out = np.zeros(self.N)
+        kern.scatter_add(out, self.cols_flat, w.reshape(-1))
+        return out
 
     def local_schur(self, G: np.ndarray) -> np.ndarray:
-        """Eᵀ H E per block (k, nl, nl), (H_i)_ab = tr(C_a G_i C_b G_i), G = W_nt⁻¹."""
+        """The lower triangle of Eᵀ H E per block, packed by rows (k, nl(nl+1)/2),
+        (H_i)_ab = tr(C_a G_i C_b G_i), G = W_nt⁻¹."""
         from . import ipm_kernels as kern
 
         return kern.local_schur(self.c_rows, self.c_cols, self.c_vals, self.shared,
@@ -169,15 +174,19 @@ class _Assembler:
             if same is not None:
                 self.g_of.append(self.g_of[same])
                 continue
-            # entry [i, c, e] of a block's local matrix: row cols[i, c], column cols[i, e]
+            # packed entry (c, e), e ≤ c, of a block's local matrix: row cols[i, c], column
+            # cols[i, e], on or below the diagonal since a block's columns are sorted (padding
+            # repeats the first column and carries zeros)
             self.g_of.append(len(self.g_pos))
-            self.g_pos.append(pos(np.repeat(g.cols, g.nl, axis=1).ravel(), np.tile(g.cols, (1, g.nl)).ravel()))
+            c, e = np.tril_indices(g.nl)
+            self.g_pos.append(pos(g.cols[:, c].ravel(), g.cols[:, e].ravel()))
         if Ain is not None:
             self.in_pos = pos(A.indices[pi], A.indices[pj])
         self.diag_pos = pos(np.arange(N), np.arange(N))
 
     def matrix(self, locals_: list, Din: np.ndarray | None, reg: float) -> sp.csc_matrix:
-        """The lower triangle of K (CSC) from the groups' local matrices (k, nl, nl)."""
+        """The lower triangle of K (CSC) from the groups' packed local lower triangles
+        (k, nl(nl+1)/2, :meth:`_Group.local_schur`)."""
         from . import ipm_kernels as kern
 
         data = self.P_data.copy()
@@ -291,15 +300,23 @@ class BorderedFactor:
         return out
 
 
+@functools.lru_cache(maxsize=None)
+def _pairs(p: int) -> np.ndarray:
+    """The Jacobi kernels' parallel ordering for p×p blocks (:func:`.ipm_kernels.round_robin`)."""
+    from . import ipm_kernels as kern
+
+    return kern.round_robin(p)
+
+
 def _nt_scaling(S: np.ndarray, Y: np.ndarray):
     """Batched NT scaling of PD blocks: (Rinv, lam, G) with Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam),
     G = Rinvᵀ Rinv = W_nt⁻¹ (compiled, :mod:`.ipm_kernels`)."""
     from . import ipm_kernels as kern
 
-    Rinv, lam, ok = kern.nt_scaling(np.ascontiguousarray(S), np.ascontiguousarray(Y))
+    Rinv, lam, G, ok = kern.nt_scaling(np.ascontiguousarray(S), np.ascontiguousarray(Y), _pairs(S.shape[-1]))
     if not ok.all():
         raise np.linalg.LinAlgError("NT scaling: a block left the cone interior")
-    return Rinv, lam, kern.gram(Rinv)
+    return Rinv, lam, G
 
 
 def _max_step(lam: np.ndarray, D: np.ndarray, alpha: float = 1.0) -> float:
@@ -309,7 +326,7 @@ def _max_step(lam: np.ndarray, D: np.ndarray, alpha: float = 1.0) -> float:
 
     if D.shape[0] == 0:
         return alpha
-    emin = kern.min_scaled_eig(lam, np.ascontiguousarray(D), alpha)
+    emin = kern.min_scaled_eig(lam, np.ascontiguousarray(D), alpha, _pairs(D.shape[-1]))
     return alpha if emin >= -1.0 / alpha else -1.0 / emin
 
 
@@ -444,9 +461,9 @@ class IPMSolver:
         lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
         shift = self._start_shift(problem, warm, warm_x)
         floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
-        S = [s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p) for s, l, g in zip(S, lmins, groups)]
+        S = [_sym(s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p)) for s, l, g in zip(S, lmins, groups)]
         # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
-        Y = [np.linalg.inv(s) for s in S]
+        Y = [_sym(np.linalg.inv(s)) for s in S]   # exactly symmetric, as the updates keep it
         s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
         y_in = 1.0 / s_in
         # one dual scale per group (upper LMIs, lower LMIs, linear rows), fitted by bounded least
@@ -532,8 +549,9 @@ class IPMSolver:
             lam_in = np.sqrt(s_in * y_in)
             dsc = np.sqrt(s_in / y_in) if len(s_in) else s_in  # W = diag(dsc)
 
-            def direction(ds_blocks, ds_in):
-                """Newton step for complementarity targets ds (scaled space)."""
+            def direction(ds_blocks, ds_in, full=True):
+                """Newton step for complementarity targets ds (scaled space); without ``full``
+                the blocks' ΔS and ΔY are left out (the predictor needs the scaled ones only)."""
                 rhs = -rx.copy()
                 X = []
                 for g, (Rinv, lam, G), ds, r in zip(groups, scal, ds_blocks, rz):
@@ -550,7 +568,7 @@ class IPMSolver:
                 for g, (Rinv, lam, G), Xb, r in zip(groups, scal, X, rz):
                     # ΔS, ΔY and the scaled W⁻ᵀΔs, WΔz
                     dSb, dYb, st, zt = kern.direction_blocks(Rinv, Xb, np.ascontiguousarray(r),
-                                                             np.ascontiguousarray(g.M(dd, affine=False)))
+                                                             np.ascontiguousarray(g.M(dd, affine=False)), full)
                     dS.append(dSb), dY.append(dYb), dSt.append(st), dYt.append(zt)
                 if Ain is not None:
                     dsi = -rz_in - Ain @ dd
@@ -574,9 +592,13 @@ class IPMSolver:
                 return a
 
             # predictor
-            ds_aff = [-(lam ** 2)[:, :, None] * np.eye(g.p) for g, (Rinv, lam, G) in zip(groups, scal)]
+            ds_aff = []
+            for g, (Rinv, lam, G) in zip(groups, scal):
+                ds = np.zeros((g.k, g.p, g.p))
+                ds[:, np.arange(g.p), np.arange(g.p)] = -lam ** 2
+                ds_aff.append(ds)
             ds_aff_in = -lam_in ** 2
-            aff = direction(ds_aff, ds_aff_in)
+            aff = direction(ds_aff, ds_aff_in, full=False)
             a_aff = max_alpha(aff[3], aff[4], aff[7], aff[8])
             sigma = float(np.clip((1.0 - a_aff) ** 3, 0.0, 1.0))
             # corrector: −λ∘λ − (W⁻ᵀΔs_a)∘(WΔz_a) + σμe
@@ -588,8 +610,12 @@ class IPMSolver:
             if self.verbose:
                 print(f"    a_aff {a_aff:.3f} sigma {sigma:.3e} alpha {alpha:.3f} mu {mu:.2e}")
             d = d + alpha * dd
-            S = [_sym(s + alpha * ds) for s, ds in zip(S, dS)]
-            Y = [_sym(y + alpha * dy) for y, dy in zip(Y, dY)]
+            # in place: ΔS, ΔY are exactly symmetric (written so by the kernels), and so are S, Y
+            for s, ds, y, dy in zip(S, dS, Y, dY):
+                ds *= alpha
+                s += ds
+                dy *= alpha
+                y += dy
             if Ain is not None:
                 s_in = s_in + alpha * dsi
                 y_in = y_in + alpha * dyi

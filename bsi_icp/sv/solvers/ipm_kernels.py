@@ -48,14 +48,38 @@ def _tri_inv(L, Li):
             Li[i, j] = s / L[i, i]
 
 
+def round_robin(p: int) -> np.ndarray:
+    """A parallel ordering of the p(p−1)/2 Jacobi pairs (the round-robin tournament, with a
+    bye where p is odd): (rounds, p // 2, 2) int64, each round p // 2 disjoint pairs (i < j),
+    every pair in exactly one round."""
+    q = p + (p % 2)
+    idx = list(range(q))
+    out = np.zeros((max(q - 1, 1), p // 2, 2), dtype=np.int64)
+    for r in range(q - 1):
+        pairs = sorted(tuple(sorted((idx[m], idx[q - 1 - m]))) for m in range(q // 2))
+        out[r] = np.array([pr for pr in pairs if pr[1] < p], dtype=np.int64).reshape(-1, 2)
+        idx = [idx[0], idx[-1]] + idx[1:-1]
+    return out
+
+
 @njit(cache=True, inline="always")
-def _jacobi(A, V, w, sweeps=30, abs_off=0.0, vectors=True):
-    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by cyclic Jacobi:
-    eigenvalues into ``w``, eigenvectors into the columns of ``V`` (if ``vectors``). No LAPACK,
-    no allocation. Stops when the squared off-diagonal sum (upper triangle) falls to 1e-30 of
-    the diagonal's or to ``abs_off``, and returns that sum as last measured: an upper bound of
-    the final one (every rotation lowers it), so λ(A) lie within sqrt(2·off) of ``w``."""
+def _jacobi(A, V, w, pairs, sweeps=30, abs_off=0.0, vectors=True):
+    """Eigen-decomposition of the small symmetric ``A`` (destroyed) by Jacobi rotations in the
+    parallel (round-robin) ordering ``pairs`` (:func:`round_robin`): eigenvalues into ``w``,
+    eigenvectors into the columns of ``V`` (if ``vectors``). The rotations of one round act on
+    disjoint pairs of rows and columns, so they commute: their angles are computed together
+    and applied in one pass over the rows and one over the columns, which keeps several
+    independent square roots and divisions in flight (the cyclic ordering chains every
+    rotation on the previous one; 6×6 NT scalings of the 17 010-tet bench round, one
+    iteration's blocks: 19 ms against 31 ms on 2 threads, same eigenvalues to 1e-15). No
+    LAPACK, no allocation beyond two small arrays. Stops when the squared off-diagonal sum
+    (upper triangle) falls to 1e-30 of the diagonal's or to ``abs_off``, and returns that sum
+    as last measured: an upper bound of the final one (every rotation lowers it), so λ(A)
+    lie within sqrt(2·off) of ``w``."""
     p = A.shape[0]
+    nr, npr, _ = pairs.shape
+    c = np.empty(npr)
+    s = np.empty(npr)
     if vectors:
         for i in range(p):
             for j in range(p):
@@ -70,228 +94,309 @@ def _jacobi(A, V, w, sweeps=30, abs_off=0.0, vectors=True):
                 off += A[i, j] * A[i, j]
         if off <= 1e-30 * diag or off <= abs_off:
             break
-        for i in range(p - 1):
-            for j in range(i + 1, p):
+        for rnd in range(nr):
+            for m in range(npr):
+                i, j = pairs[rnd, m, 0], pairs[rnd, m, 1]
                 aij = A[i, j]
-                if aij == 0.0:
-                    continue
-                theta = (A[j, j] - A[i, i]) / (2.0 * aij)
+                rot = aij != 0.0
+                theta = (A[j, j] - A[i, i]) / (2.0 * aij if rot else 1.0)
                 t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                sn = t * c
-                for r in range(p):
+                t = t if rot else 0.0
+                cm = 1.0 / np.sqrt(t * t + 1.0)
+                c[m] = cm
+                s[m] = t * cm
+            for r in range(p):          # A ← A J (columns i, j of every pair)
+                for m in range(npr):
+                    i, j = pairs[rnd, m, 0], pairs[rnd, m, 1]
                     ari, arj = A[r, i], A[r, j]
-                    A[r, i] = c * ari - sn * arj
-                    A[r, j] = sn * ari + c * arj
+                    A[r, i] = c[m] * ari - s[m] * arj
+                    A[r, j] = s[m] * ari + c[m] * arj
+            for m in range(npr):        # A ← Jᵀ A (rows i, j)
+                i, j = pairs[rnd, m, 0], pairs[rnd, m, 1]
                 for r in range(p):
                     air, ajr = A[i, r], A[j, r]
-                    A[i, r] = c * air - sn * ajr
-                    A[j, r] = sn * air + c * ajr
-                if vectors:
-                    for r in range(p):
+                    A[i, r] = c[m] * air - s[m] * ajr
+                    A[j, r] = s[m] * air + c[m] * ajr
+            if vectors:
+                for r in range(p):
+                    for m in range(npr):
+                        i, j = pairs[rnd, m, 0], pairs[rnd, m, 1]
                         vri, vrj = V[r, i], V[r, j]
-                        V[r, i] = c * vri - sn * vrj
-                        V[r, j] = sn * vri + c * vrj
+                        V[r, i] = c[m] * vri - s[m] * vrj
+                        V[r, j] = s[m] * vri + c[m] * vrj
     for i in range(p):
         w[i] = A[i, i]
     return off
 
 
+_RR3 = round_robin(3)
+_RR6 = round_robin(6)
+CHUNK = 64  # blocks per scratch allocation in the kernels that need scratch matrices
+
+
+@njit(cache=True, inline="always")
+def _nt_scaling(S, Y, Rinv, lam, G, ok, p, pairs):
+    k = S.shape[0]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        Ls = np.zeros((p, p))
+        Ly = np.zeros((p, p))
+        M = np.zeros((p, p))
+        V = np.zeros((p, p))
+        Li = np.zeros((p, p))
+        w2 = np.zeros(p)
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            if not (_chol(S[i], Ls) and _chol(Y[i], Ly)):
+                ok[i] = False
+                continue
+            # M = L_yᵀ L_s = U Λ Vᵀ: V and Λ² from the eigen-decomposition of MᵀM (on the
+            # central path Λ is well conditioned, Λ² ≈ μ I, so squaring loses nothing here)
+            for a in range(p):
+                for b in range(p):
+                    acc = 0.0
+                    for t in range(max(a, b), p):
+                        acc += Ly[t, a] * Ls[t, b]
+                    M[a, b] = acc
+            for a in range(p):        # MᵀM into Li (a scratch here)
+                for b in range(a, p):
+                    acc = 0.0
+                    for t in range(p):
+                        acc += M[t, a] * M[t, b]
+                    Li[a, b] = acc
+                    Li[b, a] = acc
+            _jacobi(Li, V, w2, pairs)
+            bad = False
+            for a in range(p):
+                if not w2[a] > 0.0:
+                    bad = True
+            if bad:
+                ok[i] = False
+                continue
+            _tri_inv(Ls, Li)
+            for a in range(p):        # Rinv = R⁻¹ = Λ^{1/2} Vᵀ L_s⁻¹
+                sv = np.sqrt(w2[a])
+                r = np.sqrt(sv)
+                lam[i, a] = sv
+                for b in range(p):
+                    acc = 0.0
+                    for t in range(b, p):
+                        acc += V[t, a] * Li[t, b]
+                    Rinv[i, a, b] = r * acc
+            for a in range(p):        # G = Rinvᵀ Rinv
+                for b in range(a, p):
+                    acc = 0.0
+                    for t in range(p):
+                        acc += Rinv[i, t, a] * Rinv[i, t, b]
+                    G[i, a, b] = acc
+                    G[i, b, a] = acc
+
+
 @njit(parallel=True, cache=True)
-def nt_scaling(S, Y):
-    """NT scaling of PD blocks ``S, Y (k, p, p)``: (Rinv (k, p, p), lam (k, p), ok (k,)) with
-    Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam), R = L_s V Λ^{-1/2} from the SVD L_yᵀ L_s = U Λ Vᵀ
-    (CVXOPT's construction). ok[i] is False where S_i or Y_i is not PD."""
+def nt_scaling(S, Y, pairs):
+    """NT scaling of PD blocks ``S, Y (k, p, p)``: (Rinv (k, p, p), lam (k, p), G (k, p, p),
+    ok (k,)) with Rᵀ Y R = R⁻¹ S R⁻ᵀ = diag(lam), R = L_s V Λ^{-1/2} from the SVD
+    L_yᵀ L_s = U Λ Vᵀ (CVXOPT's construction), and G = Rinvᵀ Rinv = W_nt⁻¹. ok[i] is False
+    where S_i or Y_i is not PD. ``pairs``: the Jacobi ordering (:func:`round_robin`) for sizes
+    other than 3 and 6, which are compiled with their size and ordering as constants (the
+    loops unrolled: one iteration's 6×6 blocks of the 17 010-tet bench round in 16 ms against
+    25 ms with both given at run time, 2 threads)."""
     k, p, _ = S.shape
     Rinv = np.zeros((k, p, p))
     lam = np.ones((k, p))
+    G = np.zeros((k, p, p))
     ok = np.ones(k, dtype=np.bool_)
-    for i in prange(k):
-        Ls = np.zeros((p, p))
-        Ly = np.zeros((p, p))
-        if not (_chol(S[i], Ls) and _chol(Y[i], Ly)):
-            ok[i] = False
-            continue
-        M = np.zeros((p, p))
-        for a in range(p):
-            for b in range(p):
-                acc = 0.0
-                for t in range(max(a, b), p):
-                    acc += Ly[t, a] * Ls[t, b]
-                M[a, b] = acc
-        # M = U Λ Vᵀ: V and Λ² from the eigen-decomposition of MᵀM (on the central path Λ
-        # is well conditioned, Λ² ≈ μ I, so squaring loses nothing that matters here)
-        MtM = np.zeros((p, p))
-        for a in range(p):
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += M[t, a] * M[t, b]
-                MtM[a, b] = acc
-        V = np.zeros((p, p))
-        w2 = np.zeros(p)
-        _jacobi(MtM, V, w2)
-        bad = False
-        for a in range(p):
-            if not w2[a] > 0.0:
-                bad = True
-        if bad:
-            ok[i] = False
-            continue
-        Vt = V.T
-        sv = np.sqrt(w2)
-        Li = np.zeros((p, p))
-        _tri_inv(Ls, Li)
-        for a in range(p):
-            r = np.sqrt(sv[a])
-            lam[i, a] = sv[a]
-            for b in range(p):
-                acc = 0.0
-                for t in range(b, p):
-                    acc += Vt[a, t] * Li[t, b]
-                Rinv[i, a, b] = r * acc
-    return Rinv, lam, ok
+    if p == 6:
+        _nt_scaling(S, Y, Rinv, lam, G, ok, 6, _RR6)
+    elif p == 3:
+        _nt_scaling(S, Y, Rinv, lam, G, ok, 3, _RR3)
+    else:
+        _nt_scaling(S, Y, Rinv, lam, G, ok, p, pairs)
+    return Rinv, lam, G, ok
+
+
+@njit(cache=True, inline="always")
+def _min_scaled_eig(lam, D, alpha, out, chunk, p, pairs):
+    k = D.shape[0]
+    for ch in prange(out.shape[0]):
+        E = np.empty((p, p))
+        V = np.empty((p, p))
+        L = np.zeros((p, p))
+        w = np.empty(p)
+        a_run = alpha
+        for i in range(ch * chunk, min(k, ch * chunk + chunk)):
+            for a in range(p):
+                for b in range(p):
+                    E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+            for a in range(p):
+                V[a, a] = a_run * E[a, a] + 1.0 + 1e-12
+                for b in range(a + 1, p):
+                    V[a, b] = a_run * E[a, b]
+                    V[b, a] = a_run * E[a, b]
+            if _chol(V, L):
+                continue
+            off = _jacobi(E, V, w, pairs, 30, 0.5e-8, False)
+            m = w.min() - np.sqrt(2.0 * off)
+            if m < out[ch]:
+                out[ch] = m
+            if m < -1.0 / a_run:
+                a_run = -1.0 / m
 
 
 @njit(parallel=True, cache=True)
-def gram(Rinv):
-    """G = Rinvᵀ Rinv per block (the inverse NT scaling matrix W_nt⁻¹)."""
-    k, p, _ = Rinv.shape
-    G = np.empty((k, p, p))
-    for i in prange(k):
-        for a in range(p):
-            for b in range(a, p):
-                acc = 0.0
-                for t in range(p):
-                    acc += Rinv[i, t, a] * Rinv[i, t, b]
-                G[i, a, b] = acc
-                G[i, b, a] = acc
-    return G
-
-
-@njit(parallel=True, cache=True)
-def min_scaled_eig(lam, D, alpha):
+def min_scaled_eig(lam, D, alpha, pairs, chunk=256):
     """A lower bound on min over blocks of λmin(E_i), E_i = diag(lam)^{-1/2} sym(D_i)
     diag(lam)^{-1/2}, over the blocks that limit a step ``alpha`` (diag(lam) + α D_i not PD);
-    −0.5/alpha where none does. Blocks are screened by one Cholesky of I + α E_i; the others
-    get a cyclic Jacobi stopped once its off-diagonal part F has ‖F‖_F ≤ 1e-4 and return
+    −0.5/alpha where none does. Blocks are screened by one Cholesky of I + a E_i, a the
+    running step of their chunk of ``chunk`` blocks (α shortened by every limiting block the
+    chunk has met: a block that does not limit it cannot lower the minimum); the others get a
+    Jacobi decomposition (ordering ``pairs`` for sizes other than 3 and 6, see
+    :func:`nt_scaling`) stopped once its off-diagonal part F has ‖F‖_F ≤ 1e-4, and return
     min(diag) − ‖F‖_F, which is ≤ λmin by Weyl's inequality: the step taken from it is never
     longer than the true one, and at most 1e-4 (relative to λmin ≤ −1/α) shorter."""
     k, p, _ = D.shape
-    out = np.empty(k)
-    for i in prange(k):
-        E = np.empty((p, p))
-        V = np.empty((p, p))
-        for a in range(p):
-            for b in range(p):
-                E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
-        for a in range(p):
-            V[a, a] = alpha * E[a, a] + 1.0 + 1e-12
-            for b in range(a + 1, p):
-                V[a, b] = alpha * E[a, b]
-                V[b, a] = alpha * E[a, b]
-        L = np.zeros((p, p))
-        if _chol(V, L):
-            out[i] = -0.5 / alpha
-            continue
-        w = np.empty(p)
-        off = _jacobi(E, V, w, 30, 0.5e-8, False)
-        m = w.min()
-        out[i] = m - np.sqrt(2.0 * off)
-    return out.min() if k else -0.5 / alpha
+    out = np.full(max((k + chunk - 1) // chunk, 1), -0.5 / alpha)
+    if k == 0:
+        return out[0]
+    if p == 6:
+        _min_scaled_eig(lam, D, alpha, out, chunk, 6, _RR6)
+    elif p == 3:
+        _min_scaled_eig(lam, D, alpha, out, chunk, 3, _RR3)
+    else:
+        _min_scaled_eig(lam, D, alpha, out, chunk, p, pairs)
+    return out.min()
+
+
+@njit(cache=True, inline="always")
+def _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, p):
+    k = G.shape[0]
+    nz, t = rows.shape
+    w = ecol.shape[2]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        H = np.empty((nz, nz))
+        HE = np.empty((nz, nl))
+        T = np.empty((p, p))
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            ci = i * stride
+            for a in range(nz):
+                # T = G C_a G: Σ over C_a's nonzeros (r, c, v) of v · G[:, r] ⊗ G[c, :]
+                for u in range(p):
+                    for x in range(p):
+                        T[u, x] = 0.0
+                for e in range(t):
+                    r = rows[a, e]
+                    if r < 0:
+                        break
+                    c = cols[a, e]
+                    v = vals[ci, a, e]
+                    for u in range(p):
+                        gu = v * G[i, u, r]
+                        for x in range(p):
+                            T[u, x] += gu * G[i, c, x]
+                for b in range(a, nz):      # H_ab = tr(C_b T) = Σ_f v_f T[c_f, r_f]
+                    s = 0.0
+                    for f in range(t):
+                        r = rows[b, f]
+                        if r < 0:
+                            break
+                        s += vals[ci, b, f] * T[cols[b, f], r]
+                    H[a, b] = s
+                    H[b, a] = s
+            for a in range(nz):             # H E: column b of H times row b of E
+                for c in range(nl):
+                    HE[a, c] = 0.0
+            for b in range(nz):
+                for j in range(w):
+                    v = evals[i, b, j]
+                    if v == 0.0:
+                        continue
+                    c = ecol[i, b, j]
+                    for a in range(nz):
+                        HE[a, c] += H[a, b] * v
+            for a in range(nz):             # Eᵀ (H E): row a of E times row a of H E
+                for j in range(w):
+                    v = evals[i, a, j]
+                    if v == 0.0:
+                        continue
+                    c = ecol[i, a, j]
+                    o = c * (c + 1) // 2
+                    for d in range(c + 1):
+                        out[i, o + d] += v * HE[a, d]
 
 
 @njit(parallel=True, cache=True)
 def local_schur(rows, cols, vals, shared, G, ecol, evals, nl):
-    """Eᵢᵀ Hᵢ Eᵢ per block (k, nl, nl): the block's contribution to the reduced Newton matrix
-    over its nl local unknowns, with (Hᵢ)_ab = tr(C_a G C_b G) = Σ C_a[r,c] C_b[u,v] G[c,u]
-    G[v,r] (G = W_nt⁻¹, (k, p, p)). Eᵢ (its rows of Z over the local unknowns) is given by
-    the nonzeros of each row, ``ecol, evals (k, nz, w)`` (zero-padded): a Jacobian entry depends
-    on few vertex coordinates (2 to 4), so Hᵢ Eᵢ and Eᵢᵀ(HᵢEᵢ) cost nz²·w and nz·w·nl instead
-    of nz²·nl and nz·nl².
+    """The lower triangle of Eᵢᵀ Hᵢ Eᵢ per block, packed by rows (k, nl(nl+1)/2; entry (c, d),
+    d ≤ c, at c(c+1)/2 + d): the block's contribution to the reduced Newton matrix over its nl
+    local unknowns (symmetric: the assembly adds each pair once, at its lower position), with
+    (Hᵢ)_ab = tr(C_b T_a), T_a = G C_a G (G = W_nt⁻¹, (k, p, p)): t·p² + nz·t per coordinate a
+    for the t nonzeros of C_a, against t²·nz for the sum Σ C_a[r,c] C_b[u,v] G[c,u] G[v,r]
+    over both matrices' nonzeros (the lower LMI's C_a have up to 6). Eᵢ (its rows of Z over the
+    local unknowns) is given by the nonzeros of each row, ``ecol, evals (k, nz, w)``
+    (zero-padded): a Jacobian entry depends on few vertex coordinates (2 to 4), so Hᵢ Eᵢ and
+    Eᵢᵀ(HᵢEᵢ) cost nz²·w and nz·w·nl instead of nz²·nl and nz·nl². Sizes 3 and 6 are compiled
+    with p constant (as in :func:`nt_scaling`).
 
     C_a is given by its nonzeros: ``rows, cols (nz, t)`` (−1 pads) and ``vals (1 or k, nz, t)``.
     """
     k, p, _ = G.shape
-    nz, t = rows.shape
-    w = ecol.shape[2]
-    out = np.zeros((k, nl, nl))
+    out = np.zeros((k, nl * (nl + 1) // 2))
     stride = 0 if shared else 1
-    for i in prange(k):
-        ci = i * stride
-        H = np.empty((nz, nz))
-        for a in range(nz):
-            for b in range(a, nz):
-                s = 0.0
-                for e in range(t):
-                    r1 = rows[a, e]
-                    if r1 < 0:
-                        break
-                    c1 = cols[a, e]
-                    v1 = vals[ci, a, e]
-                    for f in range(t):
-                        r2 = rows[b, f]
-                        if r2 < 0:
-                            break
-                        s += v1 * vals[ci, b, f] * G[i, c1, r2] * G[i, cols[b, f], r1]
-                H[a, b] = s
-                H[b, a] = s
-        HE = np.zeros((nz, nl))      # H E: column b of H times row b of E
-        for b in range(nz):
-            for j in range(w):
-                v = evals[i, b, j]
-                if v == 0.0:
-                    continue
-                c = ecol[i, b, j]
-                for a in range(nz):
-                    HE[a, c] += H[a, b] * v
-        for a in range(nz):          # Eᵀ (H E): row a of E times row a of H E
-            for j in range(w):
-                v = evals[i, a, j]
-                if v == 0.0:
-                    continue
-                c = ecol[i, a, j]
-                for d in range(nl):
-                    out[i, c, d] += v * HE[a, d]
+    if p == 6:
+        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, 6)
+    elif p == 3:
+        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, 3)
+    else:
+        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, p)
     return out
+
+
+@njit(cache=True, inline="always")
+def _direction_rhs(Rinv, lam, G, ds, r, X, U, p):
+    k = Rinv.shape[0]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        T = np.empty((p, p))
+        T2 = np.empty((p, p))
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            for a in range(p):
+                for b in range(p):
+                    X[i, a, b] = 2.0 * ds[i, a, b] / (lam[i, a] + lam[i, b])
+            for a in range(p):          # T = Rinvᵀ X,  T2 = Gᵀ r
+                for b in range(p):
+                    acc = 0.0
+                    acc2 = 0.0
+                    for t in range(p):
+                        acc += Rinv[i, t, a] * X[i, t, b]
+                        acc2 += G[i, t, a] * r[i, t, b]
+                    T[a, b] = acc
+                    T2[a, b] = acc2
+            for a in range(p):
+                for b in range(p):
+                    acc = 0.0
+                    for t in range(p):
+                        acc += T[a, t] * Rinv[i, t, b] + T2[a, t] * G[i, t, b]
+                    U[i, a, b] = acc
 
 
 @njit(parallel=True, cache=True)
 def direction_rhs(Rinv, lam, G, ds, r):
     """The block part of the Newton right-hand side, fused: X = λ ⋄ ds (X_ab = 2 ds_ab /
-    (λ_a + λ_b)) and U = Rinvᵀ X Rinv + Gᵀ r G (= W⁻¹(λ⋄ds) + (WᵀW)⁻¹ r_z), each (k, p, p)."""
+    (λ_a + λ_b)) and U = Rinvᵀ X Rinv + Gᵀ r G (= W⁻¹(λ⋄ds) + (WᵀW)⁻¹ r_z), each (k, p, p).
+    Sizes 3 and 6 are compiled with p constant (as in :func:`nt_scaling`)."""
     k, p, _ = Rinv.shape
     X = np.empty((k, p, p))
     U = np.empty((k, p, p))
-    for i in prange(k):
-        T = np.empty((p, p))
-        T2 = np.empty((p, p))
-        for a in range(p):
-            for b in range(p):
-                X[i, a, b] = 2.0 * ds[i, a, b] / (lam[i, a] + lam[i, b])
-        for a in range(p):          # T = Rinvᵀ X,  T2 = Gᵀ r
-            for b in range(p):
-                acc = 0.0
-                acc2 = 0.0
-                for t in range(p):
-                    acc += Rinv[i, t, a] * X[i, t, b]
-                    acc2 += G[i, t, a] * r[i, t, b]
-                T[a, b] = acc
-                T2[a, b] = acc2
-        for a in range(p):
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += T[a, t] * Rinv[i, t, b] + T2[a, t] * G[i, t, b]
-                U[i, a, b] = acc
+    if p == 6:
+        _direction_rhs(Rinv, lam, G, ds, r, X, U, 6)
+    elif p == 3:
+        _direction_rhs(Rinv, lam, G, ds, r, X, U, 3)
+    else:
+        _direction_rhs(Rinv, lam, G, ds, r, X, U, p)
     return X, U
 
 
 @njit(cache=True, inline="always")
-def _sym_times(T, B, transpose, out):
+def _sym_times(T, B, transpose, out, p):
     """out = sym(T Bᵀ) if ``transpose`` else sym(T B), for p×p matrices (symmetric up to
     rounding in exact arithmetic: the symmetrization removes the rounding)."""
-    p = T.shape[0]
     for a in range(p):
         for b in range(a, p):
             acc = 0.0
@@ -308,39 +413,61 @@ def _sym_times(T, B, transpose, out):
             out[b, a] = v
 
 
+@njit(cache=True, inline="always")
+def _direction_blocks(Rinv, X, r, Mdd, full, dS, dY, st, zt, p):
+    k = Rinv.shape[0]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        T = np.empty((p, p))
+        D = np.empty((p, p))
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            for a in range(p):
+                for b in range(a, p):
+                    v = -0.5 * (r[i, a, b] + r[i, b, a]) + 0.5 * (Mdd[i, a, b] + Mdd[i, b, a])
+                    D[a, b] = v
+                    D[b, a] = v
+            if full:
+                for a in range(p):
+                    for b in range(p):
+                        dS[i, a, b] = D[a, b]
+            for a in range(p):          # T = Rinv ΔS
+                for b in range(p):
+                    acc = 0.0
+                    for t in range(p):
+                        acc += Rinv[i, a, t] * D[t, b]
+                    T[a, b] = acc
+            _sym_times(T, Rinv[i], True, st[i], p)      # s̃ = sym(T Rinvᵀ)
+            for a in range(p):
+                for b in range(p):
+                    zt[i, a, b] = X[i, a, b] - st[i, a, b]
+            if full:
+                for a in range(p):          # T = Rinvᵀ z̃
+                    for b in range(p):
+                        acc = 0.0
+                        for t in range(p):
+                            acc += Rinv[i, t, a] * zt[i, t, b]
+                        T[a, b] = acc
+                _sym_times(T, Rinv[i], False, dY[i], p)     # ΔY = sym(T Rinv)
+
+
 @njit(parallel=True, cache=True)
-def direction_blocks(Rinv, X, r, Mdd):
+def direction_blocks(Rinv, X, r, Mdd, full=True):
     """The block part of a Newton step from Δx, fused: ΔS = sym(−r + M_lin(Δx)), the scaled
-    s̃ = sym(Rinv ΔS Rinvᵀ) (W⁻ᵀΔs), z̃ = X − s̃ (WΔz) and ΔY = sym(Rinvᵀ z̃ Rinv) (k, p, p)."""
+    s̃ = sym(Rinv ΔS Rinvᵀ) (W⁻ᵀΔs), z̃ = X − s̃ (WΔz) and ΔY = sym(Rinvᵀ z̃ Rinv) (k, p, p).
+    Without ``full`` (the predictor, whose step only sets the corrector) ΔS and ΔY are not
+    returned (arrays of length 0) and ΔY is not computed. Sizes 3 and 6 are compiled with p
+    constant (as in :func:`nt_scaling`)."""
     k, p, _ = Rinv.shape
-    dS = np.empty((k, p, p))
-    dY = np.empty((k, p, p))
+    kf = k if full else 0
+    dS = np.empty((kf, p, p))
+    dY = np.empty((kf, p, p))
     st = np.empty((k, p, p))
     zt = np.empty((k, p, p))
-    for i in prange(k):
-        T = np.empty((p, p))
-        for a in range(p):
-            for b in range(a, p):
-                v = -0.5 * (r[i, a, b] + r[i, b, a]) + 0.5 * (Mdd[i, a, b] + Mdd[i, b, a])
-                dS[i, a, b] = v
-                dS[i, b, a] = v
-        for a in range(p):          # T = Rinv ΔS
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += Rinv[i, a, t] * dS[i, t, b]
-                T[a, b] = acc
-        _sym_times(T, Rinv[i], True, st[i])      # s̃ = sym(T Rinvᵀ)
-        for a in range(p):
-            for b in range(p):
-                zt[i, a, b] = X[i, a, b] - st[i, a, b]
-        for a in range(p):          # T = Rinvᵀ z̃
-            for b in range(p):
-                acc = 0.0
-                for t in range(p):
-                    acc += Rinv[i, t, a] * zt[i, t, b]
-                T[a, b] = acc
-        _sym_times(T, Rinv[i], False, dY[i])     # ΔY = sym(T Rinv)
+    if p == 6:
+        _direction_blocks(Rinv, X, r, Mdd, full, dS, dY, st, zt, 6)
+    elif p == 3:
+        _direction_blocks(Rinv, X, r, Mdd, full, dS, dY, st, zt, 3)
+    else:
+        _direction_blocks(Rinv, X, r, Mdd, full, dS, dY, st, zt, p)
     return dS, dY, st, zt
 
 
@@ -394,18 +521,29 @@ def block_adjoint(rows, ccols, vals, shared, ecol, evals, nl, U):
     return out
 
 
-@njit(parallel=True, cache=True)
-def corrector_target(lam, st, zt, smu):
-    """Mehrotra's complementarity target per block: −diag(λ)² − sym(s̃ z̃) + σμ I (k, p, p),
-    with s̃, z̃ the (symmetric) scaled affine directions."""
-    k, p, _ = st.shape
-    out = np.empty((k, p, p))
-    for i in prange(k):
-        _sym_times(st[i], zt[i], False, out[i])
+@njit(cache=True, inline="always")
+def _corrector_target(lam, st, zt, smu, out, p):
+    for i in prange(st.shape[0]):
+        _sym_times(st[i], zt[i], False, out[i], p)
         for a in range(p):
             for b in range(p):
                 out[i, a, b] = -out[i, a, b]
             out[i, a, a] += smu - lam[i, a] * lam[i, a]
+
+
+@njit(parallel=True, cache=True)
+def corrector_target(lam, st, zt, smu):
+    """Mehrotra's complementarity target per block: −diag(λ)² − sym(s̃ z̃) + σμ I (k, p, p),
+    with s̃, z̃ the (symmetric) scaled affine directions (sizes 3 and 6 compiled with p
+    constant, as in :func:`nt_scaling`)."""
+    k, p, _ = st.shape
+    out = np.empty((k, p, p))
+    if p == 6:
+        _corrector_target(lam, st, zt, smu, out, 6)
+    elif p == 3:
+        _corrector_target(lam, st, zt, smu, out, 3)
+    else:
+        _corrector_target(lam, st, zt, smu, out, p)
     return out
 
 
