@@ -103,9 +103,10 @@ def lower_lmi_coefficients(R: np.ndarray) -> np.ndarray:
     batch = R.shape[:-2]
     C = np.zeros(batch + (n, n, n, n))  # (a, b, c, e): coefficient of A_ce in entry (a, b)
     eye = np.eye(n)
-    # ½ R_ca δ_eb  +  ½ R_cb δ_ea
-    C += 0.5 * np.einsum("...ca,eb->...abce", R, eye)
-    C += 0.5 * np.einsum("...cb,ea->...abce", R, eye)
+    Rt = 0.5 * np.swapaxes(R, -1, -2)   # Rt[..., a, c] = ½ R_ca
+    for j in range(n):                  # n strided additions (an einsum over the batch was 5× slower)
+        C[..., :, j, :, j] += Rt        # ½ R_ca δ_eb: entry (a, b = j), coefficient of A_cj
+        C[..., j, :, :, j] += Rt        # ½ R_cb δ_ea: entry (a = j, b), coefficient of A_cj
     C = C.reshape(batch + (n, n, n * n))
     g = np.broadcast_to(-eye, batch + (n, n))[..., None]
     return np.concatenate([C, g], axis=-1)

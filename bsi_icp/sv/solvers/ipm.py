@@ -85,6 +85,8 @@ class _Group:
         self.cols, self.ecol, self.evals = kern.local_columns(Z.indptr.astype(np.int64), Z.indices.astype(np.int64),
                                                               Z.data.astype(float), self.nz, self.k)
         self.nl = self.cols.shape[1]
+        if self.nl < 256:   # local column numbers (< nl) as bytes: the kernels stream less
+            self.ecol = self.ecol.astype(np.uint8)
         self.N = Z.shape[1]
         self.cols_flat = self.cols.reshape(-1)
 
