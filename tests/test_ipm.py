@@ -31,9 +31,22 @@ def test_ipm_warm_start_from_a_solution_is_as_good():
     assert again.objective == pytest.approx(first.objective, rel=1e-7, abs=1e-10)
 
 
+def test_round_robin_orders_every_pair_once_in_disjoint_rounds():
+    import itertools
+
+    from bsi_icp.sv.solvers.ipm_kernels import round_robin
+
+    for p in range(1, 9):
+        r = round_robin(p)
+        assert r.shape[1] == p // 2
+        assert sorted(map(tuple, r.reshape(-1, 2))) == sorted(itertools.combinations(range(p), 2))
+        for rnd in r:  # the rotations of one round act on disjoint rows and columns
+            assert len(set(rnd.ravel().tolist())) == rnd.size
+
+
 def test_nt_scaling_identities():
     rng = np.random.default_rng(3)
-    for p in (3, 6):
+    for p in (3, 4, 6):   # 3 and 6 compiled with p constant, 4 through the general path
         A, B = rng.standard_normal((2, 50, p, p))
         S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(p)
         Y = B @ B.transpose(0, 2, 1) + 0.1 * np.eye(p)
@@ -140,7 +153,7 @@ def test_step_length_is_a_safe_bound_of_the_exact_one():
     from bsi_icp.sv.solvers.ipm import _max_step
 
     rng = np.random.default_rng(7)
-    for p in (3, 6):
+    for p in (3, 4, 6):
         lam = rng.uniform(0.1, 2.0, (2000, p))   # several chunks of the kernel's running step
         D = rng.standard_normal((2000, p, p))
         D = D + D.transpose(0, 2, 1)

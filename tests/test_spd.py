@@ -85,9 +85,13 @@ def test_bordered_factor_splits_a_dense_column_of_a_lower_triangle(where):
     at = n // 2 if where == "middle" else n
     perm = np.r_[np.arange(at), n, np.arange(at, n)]
     K = sp.csc_matrix(K[perm][:, perm])
-    f = BorderedFactor(sp.tril(K, format="csc"))
+    f = BorderedFactor(sp.tril(K, format="csc"), split=True)
     assert list(f.d_idx) == [at]
     b = rng.standard_normal(n + 1)
     assert np.abs(K @ f.solve(b) - b).max() < 1e-9
     f.refactor(sp.tril(3.0 * K, format="csc"))
     assert np.abs(3.0 * K @ f.solve(b) - b).max() < 1e-9
+    # by default only SuperLU gets the split; CHOLMOD orders the dense unknown itself
+    g = BorderedFactor(sp.tril(K, format="csc"))
+    assert len(g.d_idx) == (0 if g.spd.backend == "cholmod" else 1)
+    assert np.abs(K @ g.solve(b) - b).max() < 1e-9

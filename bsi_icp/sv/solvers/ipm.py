@@ -180,8 +180,7 @@ class _Assembler:
             # cols[i, e], on or below the diagonal since a block's columns are sorted (padding
             # repeats the first column and carries zeros)
             self.g_of.append(len(self.g_pos))
-            c, e = np.tril_indices(g.nl)
-            self.g_pos.append(pos(g.cols[:, c].ravel(), g.cols[:, e].ravel()))
+            self.g_pos.append(kern.block_positions(ip, ix, g.cols).reshape(-1))
         if Ain is not None:
             self.in_pos = pos(A.indices[pi], A.indices[pj])
         self.diag_pos = pos(np.arange(N), np.arange(N))
@@ -227,18 +226,26 @@ class BorderedFactor:
     columns (a bound variable shared by every block, like the bsi scale s) are split off:
     K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (CHOLMOD, or
     SuperLU without scikit-sparse), and the small dense Schur complement C − Bᵀ A⁻¹ B by
-    Cholesky. A dense column makes the sparse factor several times costlier (SuperLU on a
-    5 000-tet interior cage: 0.95 s with it, 0.24 s without). The split and the symbolic
+    Cholesky. A dense column makes SuperLU's factor several times costlier (a 5 000-tet
+    interior cage: 0.95 s with it, 0.24 s without). CHOLMOD orders it last itself, where it
+    adds one row to L: it gets the whole matrix (``split`` None: split for SuperLU only;
+    captured 17 010-tet Newton matrix, N = 10 801, METIS: refactorization 147 ms against 213 ms
+    split, solve 3.3 ms against 8.1 ms, L 4.98 M nonzeros). The split and the symbolic
     analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
     of one solve)."""
 
-    def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0):
+    def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0, split: bool | None = None):
+        from . import spd
+
         K = sp.csc_matrix(K)
         n = K.shape[0]
+        if split is None:
+            split = spd.BACKEND != "cholmod"
         # degree of each unknown in the full symmetric pattern: its column and its row of the
         # lower triangle, the diagonal counted once
         deg = np.diff(K.indptr) + np.bincount(K.indices, minlength=n) - 1
-        dense = deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 else np.zeros(n, bool)
+        dense = (deg > max(64.0, dense_factor * float(np.median(deg))) if n > 64 and split
+                 else np.zeros(n, bool))
         self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
         self.spd = None
         self._pattern = (K.indptr.copy(), K.indices.copy())

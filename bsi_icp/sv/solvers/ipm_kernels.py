@@ -609,6 +609,42 @@ def csc_positions(indptr, indices, rows, cols):
     return out
 
 
+@njit(parallel=True, cache=True)
+def block_positions(indptr, indices, cols):
+    """Positions in a lower-triangular CSC pattern (sorted row indices per column) of every
+    block's packed local lower triangle (k, nl(nl+1)/2, as :func:`local_schur`): entry (c, e),
+    e ≤ c, pairs row cols[i, c] with column cols[i, e]; −1 where that falls above the diagonal
+    (padding: a block's sorted columns are padded with its first one). Along one local column
+    the rows rise with c, so each search starts where the previous one ended (and from the
+    column's start again where the padding steps back)."""
+    k, nl = cols.shape
+    out = np.empty((k, nl * (nl + 1) // 2), dtype=np.int64)
+    for i in prange(k):
+        for e in range(nl):
+            col = cols[i, e]
+            start, end = indptr[col], indptr[col + 1]
+            lo = start
+            prev = -1
+            for c in range(e, nl):
+                r = cols[i, c]
+                o = c * (c + 1) // 2 + e
+                if r < col:
+                    out[i, o] = -1
+                    continue
+                if r < prev:
+                    lo = start
+                prev = r
+                hi = end
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if indices[mid] < r:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                out[i, o] = lo
+    return out
+
+
 @njit(cache=True)
 def scatter_add(data, pos, vals):
     """data[pos[j]] += vals[j] for every j with pos[j] ≥ 0 (serial: positions repeat)."""
