@@ -103,16 +103,21 @@ def test_group_matrices_and_adjoint_match_the_dense_definition(upper):
     np.testing.assert_allclose(g.adjoint(U), adj, atol=1e-12)
 
 
-@pytest.mark.parametrize("upper", [True, False])
-def test_local_schur_assembles_the_dense_reduced_matrix(upper):
-    """Σ_i (scatter of the block's local matrix) = Zᵀ diag(H_i) Z, (H_i)_ab = tr(C_a G_i C_b G_i)."""
+def _dense_schur(upper: bool):
+    """A group, SPD G_i and the dense Σ_i Z_iᵀ H_i Z_i, (H_i)_ab = tr(C_a G_i C_b G_i)."""
     g, Z, z0, C, shared, rng = _dense_group(upper)
     A = rng.standard_normal((g.k, g.p, g.p))
     G = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(g.p)
     Cb = np.broadcast_to(C, (g.k,) + C.shape) if shared else C
     H = np.einsum("kija,kjl,klmb,kmi->kab", Cb, G, Cb, G)
     Zd = Z.toarray().reshape(g.k, 10, -1)
-    ref = np.einsum("kan,kab,kbm->nm", Zd, H, Zd)
+    return g, G, np.einsum("kan,kab,kbm->nm", Zd, H, Zd)
+
+
+@pytest.mark.parametrize("upper", [True, False])
+def test_local_schur_assembles_the_dense_reduced_matrix(upper):
+    """Σ_i (scatter of the block's local matrix) = Zᵀ diag(H_i) Z, (H_i)_ab = tr(C_a G_i C_b G_i)."""
+    g, G, ref = _dense_schur(upper)
     loc = g.local_schur(G)
     assert loc.shape == (g.k, g.nl * (g.nl + 1) // 2)   # packed lower triangles
     c, e = np.tril_indices(g.nl)
@@ -132,13 +137,8 @@ def test_assembled_lower_triangle_matches_the_dense_reduced_matrix():
 
     groups, Hs = [], []
     for upper in (True, False):
-        g, Z, z0, C, shared, rng = _dense_group(upper)
-        A = rng.standard_normal((g.k, g.p, g.p))
-        G = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(g.p)
-        Cb = np.broadcast_to(C, (g.k,) + C.shape) if shared else C
-        H = np.einsum("kija,kjl,klmb,kmi->kab", Cb, G, Cb, G)
-        Zd = Z.toarray().reshape(g.k, 10, -1)
-        Hs.append((np.einsum("kan,kab,kbm->nm", Zd, H, Zd), g.local_schur(G)))
+        g, G, ref = _dense_schur(upper)
+        Hs.append((ref, g.local_schur(G)))
         groups.append(g)
     N = groups[0].N
     P = sp.random(N, N, density=0.1, random_state=8)

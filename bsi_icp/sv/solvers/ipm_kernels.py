@@ -132,6 +132,10 @@ def _jacobi(A, V, w, pairs, sweeps=30, abs_off=0.0, vectors=True):
 _RR3 = round_robin(3)
 _RR6 = round_robin(6)
 CHUNK = 64  # blocks per scratch allocation in the kernels that need scratch matrices
+# Kernels on p×p blocks dispatch on p (``if p == 6: _body(..., 6) elif p == 3: _body(..., 3)
+# else: _body(..., p)``) to bodies inlined at the numba IR level, so that a literal p reaches the
+# compiler as a constant and the small loops are unrolled; the dispatch is written out in each
+# kernel because only a literal at the call site is folded.
 
 
 @njit(cache=True, inline="always")
