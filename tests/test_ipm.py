@@ -179,3 +179,45 @@ def test_opt_tol_bounds_the_objective_relative_to_f():
     assert 0.0 <= (loose.objective - ref.objective) / abs(ref.objective) <= 1e-3 + 1e-6
     assert tight.objective == pytest.approx(ref.objective, rel=1e-6)
     assert loose.info["certified"] and tight.info["certified"]
+
+
+def test_block_positions_point_at_each_pair_of_unknowns():
+    """Every packed entry (c, e) of a block's local triangle points at (cols[c], cols[e]) in the
+    lower CSC pattern, −1 above the diagonal; padded columns (a block's first repeated) too."""
+    from bsi_icp.sv.solvers.ipm import _Assembler
+
+    g, _, _ = _dense_schur(False)
+    assert (g.cols[:, -1:] == g.cols[:, :1]).any()   # some blocks are padded
+    P = sp.identity(g.N, format="csr")
+    asm = _Assembler(P, [g], None, g.N)
+    pos = asm.g_pos[0].reshape(g.k, -1)
+    c, e = np.tril_indices(g.nl)
+    rows, cols = g.cols[:, c], g.cols[:, e]
+    above = rows < cols
+    assert np.array_equal(pos < 0, above)
+    p = pos[~above]
+    assert np.array_equal(asm.indices[p], rows[~above])
+    col_of = np.repeat(np.arange(g.N), np.diff(asm.indptr))
+    assert np.array_equal(col_of[p], cols[~above])
+
+
+@pytest.mark.parametrize("p", [3, 4, 6])
+def test_predictor_direction_blocks_match_the_full_ones(p):
+    """Without ``full`` the kernel returns the same scaled directions and no ΔS, ΔY."""
+    from bsi_icp.sv.solvers import ipm_kernels as kern
+
+    rng = np.random.default_rng(11)
+    Rinv, X, r, Mdd = rng.standard_normal((4, 300, p, p))
+    X = X + X.transpose(0, 2, 1)
+    dS, dY, st, zt = kern.direction_blocks(Rinv, X, r, Mdd, True)
+    dS0, dY0, st0, zt0 = kern.direction_blocks(Rinv, X, r, Mdd, False)
+    assert dS0.shape[0] == dY0.shape[0] == 0
+    np.testing.assert_array_equal(st0, st)
+    np.testing.assert_array_equal(zt0, zt)
+    # the full kernel's definitions: ΔS = sym(Mdd − r), s̃ = sym(Rinv ΔS Rinvᵀ), z̃ = X − s̃,
+    # ΔY = sym(Rinvᵀ z̃ Rinv)
+    sym = lambda A: 0.5 * (A + A.transpose(0, 2, 1))  # noqa: E731
+    np.testing.assert_allclose(dS, sym(Mdd - r), atol=1e-12)
+    np.testing.assert_allclose(st, sym(Rinv @ dS @ Rinv.transpose(0, 2, 1)), atol=1e-11)
+    np.testing.assert_allclose(zt, X - st, atol=1e-12)
+    np.testing.assert_allclose(dY, sym(Rinv.transpose(0, 2, 1) @ zt @ Rinv), atol=1e-11)
