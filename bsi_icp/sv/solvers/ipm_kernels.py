@@ -1,8 +1,10 @@
 """Compiled per-block kernels of the structured interior point method (:mod:`.ipm`).
 
-Each function loops over blocks in parallel (numba ``prange``), on small dense p×p matrices
-(p = 6 for the upper LMI, 3 for the lower), with one LAPACK call per block where one is needed
-and no Python per block. Shapes: k blocks, p×p matrices, nz local coordinates of a block.
+Each function loops over blocks in parallel (numba ``prange``, in chunks of ``CHUNK`` blocks
+where a block needs scratch matrices), on small dense p×p matrices (p = 6 for the upper LMI, 3
+for the lower, each compiled with p constant; see the note at ``CHUNK``), with no LAPACK call
+and no Python per block (Cholesky, triangular inverse and Jacobi eigen-decomposition are written
+out). Shapes: k blocks, p×p matrices, nz local coordinates of a block.
 """
 
 from __future__ import annotations
