@@ -596,6 +596,18 @@ def local_columns(indptr, indices, data, nz, k):
     return cols, ecol, evals
 
 
+@njit(cache=True, inline="always")
+def _lower_bound(indices, lo, hi, r):
+    """The first position in ``indices[lo:hi]`` (sorted) whose value is ≥ r (hi if none)."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if indices[mid] < r:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit(parallel=True, cache=True)
 def csc_positions(indptr, indices, rows, cols):
     """Position in a CSC pattern (sorted row indices per column) of every (rows[j], cols[j])."""
@@ -603,15 +615,7 @@ def csc_positions(indptr, indices, rows, cols):
     out = np.empty(n, dtype=np.int64)
     for j in prange(n):
         c = cols[j]
-        lo, hi = indptr[c], indptr[c + 1]
-        r = rows[j]
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if indices[mid] < r:
-                lo = mid + 1
-            else:
-                hi = mid
-        out[j] = lo
+        out[j] = _lower_bound(indices, indptr[c], indptr[c + 1], rows[j])
     return out
 
 
@@ -640,13 +644,7 @@ def block_positions(indptr, indices, cols):
                 if r < prev:
                     lo = start
                 prev = r
-                hi = end
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if indices[mid] < r:
-                        lo = mid + 1
-                    else:
-                        hi = mid
+                lo = _lower_bound(indices, lo, end, r)
                 out[i, o] = lo
     return out
 
