@@ -17,9 +17,11 @@ $(VENV)/.installed: pyproject.toml
 	@$(MAKE) --no-print-directory system
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,peers,fast]' || { \
-	  echo "scikit-sparse (extra 'fast') did not build: installing without it (SuperLU fallback)" >&2; \
-	  $(BIN)/pip install -q -e '.[dev,peers]'; }
+	$(BIN)/pip install -q -e '.[dev,peers,fast,mkl]' || { \
+	  echo "scikit-sparse (extra 'fast') or MKL (extra 'mkl') did not install: trying each alone" >&2; \
+	  $(BIN)/pip install -q -e '.[dev,peers]'; \
+	  $(BIN)/pip install -q -e '.[dev,peers,mkl]' || echo "no MKL: CHOLMOD or SuperLU factors" >&2; \
+	  $(BIN)/pip install -q -e '.[dev,peers,fast]' || echo "no scikit-sparse: SuperLU fallback" >&2; }
 	@touch $@
 
 demo: setup

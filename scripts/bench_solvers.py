@@ -95,7 +95,7 @@ def main():
                   f"{ra.info['worst_violation']:8.1e} {ra.info['min_det']:8.3f} {ta:8.2f} {ma:8.0f} "
                   f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.info['certified']} "
                   f"fallback={ra.info.get('fallback')} active={ra.info.get('active')} "
-                  f"factor={ra.info.get('factor', spd.BACKEND)}", flush=True)
+                  f"factor={ra.info.get('factor', spd.default_backend())}", flush=True)
         if not with_cl:
             print(f"{mesh.m:6d} clarabel skipped (> --clarabel-max {args.clarabel_max}: it does not finish "
                   "a round in 10 min at this size)", flush=True)

@@ -1,14 +1,16 @@
-"""SPDFactor: CHOLMOD and SuperLU solve the same systems; refactor keeps the pattern; a
+"""SPDFactor: PARDISO, CHOLMOD and SuperLU solve the same systems; refactor keeps the pattern; a
 matrix that is not positive definite raises NotPositiveDefinite."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from bsi_icp.sv.solvers import spd
+from bsi_icp.errors import ConfigError
+from bsi_icp.sv.solvers import pardiso, spd
 from bsi_icp.sv.solvers.spd import NotPositiveDefinite, SPDFactor
 
-BACKENDS = ["superlu"] + (["cholmod"] if spd.analyze is not None else [])
+BACKENDS = (["superlu"] + (["cholmod"] if spd.analyze is not None else [])
+            + (["pardiso"] if pardiso.library() is not None else []))
 
 
 def _laplacian_3d(n: int, shift: float) -> sp.csc_matrix:
@@ -39,10 +41,43 @@ def test_indefinite_matrix_raises(backend):
         SPDFactor(K, backend=backend)
 
 
-@pytest.mark.skipif(spd.analyze is None, reason="scikit-sparse (extra 'fast') not installed")
-def test_cholmod_is_the_default_when_installed():
-    assert spd.BACKEND == "cholmod"
-    assert SPDFactor(_laplacian_3d(4, 1.0)).backend == "cholmod"
+def test_default_backend_is_the_fastest_installed_and_can_be_chosen(monkeypatch):
+    spd.default_backend.cache_clear()
+    monkeypatch.delenv("BSI_ICP_SPD", raising=False)
+    try:
+        want = ("pardiso" if pardiso.library() is not None else
+                "cholmod" if spd.analyze is not None else "superlu")
+        assert spd.default_backend() == want
+        assert SPDFactor(_laplacian_3d(4, 1.0)).backend == want
+        spd.default_backend.cache_clear()
+        monkeypatch.setenv("BSI_ICP_SPD", "superlu")
+        assert SPDFactor(_laplacian_3d(4, 1.0)).backend == "superlu"
+        spd.default_backend.cache_clear()
+        monkeypatch.setenv("BSI_ICP_SPD", "umfpack")
+        with pytest.raises(ConfigError, match="BSI_ICP_SPD"):
+            spd.default_backend()
+    finally:
+        spd.default_backend.cache_clear()
+
+
+@pytest.mark.parametrize("backend", [b for b in BACKENDS if b != "superlu"])
+def test_a_diagonal_left_out_of_the_pattern_is_not_positive_definite(backend):
+    # PARDISO needs every diagonal entry stored: an absent one is an explicit zero (a zero
+    # pivot), not an input error
+    K = _laplacian_3d(4, 1.0).tolil()
+    K[5, 5] = 0.0
+    K = sp.csc_matrix(K)
+    K.eliminate_zeros()
+    assert K[5, 5] == 0 and K.nnz == _laplacian_3d(4, 1.0).nnz - 1
+    with pytest.raises(NotPositiveDefinite):
+        SPDFactor(K, backend=backend)
+
+
+@pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
+def test_pardiso_refuses_another_pattern():
+    f = SPDFactor(_laplacian_3d(4, 1.0), backend="pardiso")
+    with pytest.raises(ValueError, match="pattern"):
+        f.refactor(_laplacian_3d(5, 1.0))
 
 
 @pytest.mark.skipif(spd.analyze is None, reason="scikit-sparse (extra 'fast') not installed")
@@ -51,10 +86,10 @@ def test_cholmod_orderings_solve_the_same_system(ordering):
     rng = np.random.default_rng(1)
     K = _laplacian_3d(14, 0.1)  # 2 744 unknowns: above METIS_MIN, so None picks METIS
     b = rng.standard_normal(K.shape[0])
-    f = SPDFactor(K, ordering=ordering)
+    f = SPDFactor(K, backend="cholmod", ordering=ordering)
     assert f.ordering == ordering
     assert np.abs(K @ f.solve(b) - b).max() < 1e-9
-    auto = SPDFactor(K)
+    auto = SPDFactor(K, backend="cholmod")
     assert auto.ordering == ("metis" if K.shape[0] >= SPDFactor.METIS_MIN else "amd")
     assert np.abs(auto.solve(b) - f.solve(b)).max() < 1e-9
 
@@ -91,7 +126,7 @@ def test_bordered_factor_splits_a_dense_column_of_a_lower_triangle(where):
     assert np.abs(K @ f.solve(b) - b).max() < 1e-9
     f.refactor(sp.tril(3.0 * K, format="csc"))
     assert np.abs(3.0 * K @ f.solve(b) - b).max() < 1e-9
-    # by default only SuperLU gets the split; CHOLMOD orders the dense unknown itself
+    # by default only SuperLU gets the split; CHOLMOD and PARDISO order the dense unknown themselves
     g = BorderedFactor(sp.tril(K, format="csc"))
-    assert len(g.d_idx) == (0 if g.spd.backend == "cholmod" else 1)
+    assert len(g.d_idx) == (1 if g.spd.backend == "superlu" else 0)
     assert np.abs(K @ g.solve(b) - b).max() < 1e-9

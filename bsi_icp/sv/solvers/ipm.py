@@ -17,9 +17,9 @@ system reduces to one N×N matrix
     K = P + Σ_i Z_iᵀ H_i Z_i + Ainᵀ diag(y/s) Ain,      (H_i)_ab = tr(C_a W_i⁻¹ C_b W_i⁻¹),
 
 whose sparsity is that of the cage's vertex adjacency (a 10×10 H_i per block, computed for all
-blocks at once by a compiled kernel), factored once per iteration (CHOLMOD's supernodal
-Cholesky with its ordering analysed once per solve; SuperLU without scikit-sparse) and used
-twice (Mehrotra predictor and corrector).
+blocks at once by a compiled kernel), factored once per iteration (:mod:`.spd`: PARDISO's or
+CHOLMOD's supernodal Cholesky with its ordering analysed once per pattern; SuperLU without
+either) and used twice (Mehrotra predictor and corrector).
 
 NT scaling per block (CVXOPT, §4.2 of "The CVXOPT linear and quadratic cone program solvers"):
 with Cholesky factors S = L_s L_sᵀ, Y = L_y L_yᵀ and the SVD L_yᵀ L_s = U Λ Vᵀ,
@@ -227,8 +227,9 @@ class BorderedFactor:
     K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (CHOLMOD, or
     SuperLU without scikit-sparse), and the small dense Schur complement C − Bᵀ A⁻¹ B by
     Cholesky. A dense column makes SuperLU's factor several times costlier (a 5 000-tet
-    interior cage: 0.95 s with it, 0.24 s without). CHOLMOD orders it last itself, where it
-    adds one row to L: it gets the whole matrix (``split`` None: split for SuperLU only;
+    interior cage: 0.95 s with it, 0.24 s without). CHOLMOD and PARDISO order it last
+    themselves, where it adds one row to L: they get the whole matrix (``split`` None: split for
+    SuperLU only;
     captured 17 010-tet Newton matrix, N = 10 801, METIS: refactorization 147 ms against 213 ms
     split, solve 3.3 ms against 8.1 ms, L 4.98 M nonzeros). The split and the symbolic
     analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
@@ -240,7 +241,7 @@ class BorderedFactor:
         K = sp.csc_matrix(K)
         n = K.shape[0]
         if split is None:
-            split = spd.BACKEND != "cholmod"
+            split = spd.default_backend() == "superlu"
         # degree of each unknown in the full symmetric pattern: its column and its row of the
         # lower triangle, the diagonal counted once
         deg = np.diff(K.indptr) + np.bincount(K.indices, minlength=n) - 1

@@ -1,12 +1,18 @@
 """Sparse symmetric positive definite factorizations with the symbolic analysis done once.
 
 The interior point's Newton matrix K (N×N, the cage's vertex adjacency) keeps its pattern for a
-whole solve and changes its values every iteration. CHOLMOD's supernodal Cholesky (through
-scikit-sparse, with an optimized BLAS) analyses the pattern once (fill-reducing ordering and
-supernodes) and refactors the values in dense BLAS-3 kernels; on a 17 010-tet cage (10 800
-unknowns, 5.0 M nonzeros in L with METIS) one refactorization takes 0.15 s on this 2-core
-machine, against 0.9 s for SuperLU in symmetric mode. SuperLU is the fallback when scikit-sparse is not
-installed (it is the optional extra ``fast``).
+whole solve and changes its values every iteration. Three backends, the first one installed
+being the default (``BSI_ICP_SPD`` = pardiso, cholmod or superlu picks one):
+
+- ``pardiso``: oneMKL PARDISO's supernodal Cholesky (:mod:`.pardiso`, extra ``mkl``);
+- ``cholmod``: CHOLMOD's supernodal Cholesky through scikit-sparse, on the system's OpenBLAS
+  (extra ``fast``);
+- ``superlu``: scipy's SuperLU in symmetric mode, always there.
+
+Each analyses the pattern once (fill-reducing ordering, supernodes) and refactors the values.
+On a 17 010-tet cage (10 800 unknowns, 4.9-5.0 M nonzeros in L with METIS) one refactorization
+takes 0.08 s with PARDISO, 0.12-0.15 s with CHOLMOD and 0.9 s with SuperLU on this 2-core
+machine; at 64 680 tets 0.75 s and 1.1 s (PARDISO, CHOLMOD).
 
     f = SPDFactor(K)          # analyse and factor
     f.refactor(K2)            # same pattern, new values
@@ -21,6 +27,7 @@ matrix). SuperLU is given the full matrix rebuilt from the triangle.
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 
@@ -45,17 +52,56 @@ except ImportError:  # pragma: no cover - exercised where scikit-sparse is absen
     analyze = None
     CholmodError = CholmodNotPositiveDefiniteError = CholmodWarning = RuntimeError
 
-BACKEND = "cholmod" if analyze is not None else "superlu"
+_BACKENDS = ("pardiso", "cholmod", "superlu")
+
+
+@functools.cache
+def default_backend() -> str:
+    """The backend SPDFactor uses when none is named: ``BSI_ICP_SPD`` if set, else PARDISO when
+    MKL loads, else CHOLMOD when scikit-sparse is installed, else SuperLU. Loading MKL takes
+    about 0.2 s, on the first factorization rather than at import."""
+    want = os.environ.get("BSI_ICP_SPD", "").strip().lower()
+    if want:
+        if want not in _BACKENDS:
+            from ...errors import ConfigError
+
+            raise ConfigError(f"BSI_ICP_SPD={want!r}: choose one of {', '.join(_BACKENDS)}")
+        return want
+    from . import pardiso
+
+    if pardiso.library() is not None:
+        return "pardiso"
+    return "cholmod" if analyze is not None else "superlu"
 
 
 class NotPositiveDefinite(np.linalg.LinAlgError):
     """The matrix handed to :class:`SPDFactor` is not (numerically) positive definite."""
 
 
-class SPDFactor:
-    """Cholesky K = LLᵀ (CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
+def _with_diagonal(L: sp.csc_matrix) -> sp.csc_matrix:
+    """A lower triangle in CSC with sorted indices and every diagonal entry stored (PARDISO
+    needs them; an absent one becomes an explicit zero)."""
+    L = sp.csc_matrix(L)
+    L.sort_indices()
+    n = L.shape[0]
+    has = np.zeros(n, dtype=bool)
+    nonempty = np.flatnonzero(np.diff(L.indptr) > 0)
+    has[nonempty] = L.indices[L.indptr[nonempty]] == nonempty   # a column's first row is its diagonal
+    if has.all():
+        return L
+    C = L.tocoo()
+    miss = np.flatnonzero(~has)
+    out = sp.csc_matrix((np.r_[C.data, np.zeros(len(miss))], (np.r_[C.row, miss], np.r_[C.col, miss])),
+                        shape=L.shape)
+    out.sort_indices()
+    return out
 
-    ``backend``: "cholmod", "superlu" or None (CHOLMOD when installed). ``ordering``: CHOLMOD's
+
+class SPDFactor:
+    """Cholesky K = LLᵀ (PARDISO or CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
+
+    ``backend``: "pardiso", "cholmod", "superlu" or None (:func:`default_backend`).
+    ``ordering``: CHOLMOD's
     fill-reducing ordering; None takes METIS (nested dissection) from ``METIS_MIN`` unknowns up
     and AMD below. Measured on the interior point's reduced matrices (one refactorization, 2
     cores): 17 010 tets (N = 10 800) L 5.0 M nonzeros and 0.15 s with METIS against 5.5 M and
@@ -66,13 +112,24 @@ class SPDFactor:
 
     def __init__(self, K: sp.spmatrix, backend: str | None = None, ordering: str | None = None,
                  lower: bool = False):
-        self.backend = backend or BACKEND
+        self.backend = backend or default_backend()
         self.lower = lower  # K holds only its lower triangle (the upper is its transpose)
         if self.backend == "cholmod" and analyze is None:
             raise ImportError("scikit-sparse is not installed: pip install 'bsi-icp[fast]'")
         self._chol = None
         self.ordering = None
         K = sp.csc_matrix(K)
+        if self.backend == "pardiso":
+            from .pardiso import PardisoError, PardisoFactor
+
+            self.ordering = "metis"
+            try:
+                self._chol = PardisoFactor(self._lower(K))
+            except PardisoError as e:
+                if e.code in (-4, -7):
+                    raise NotPositiveDefinite(str(e)) from e
+                raise
+            return
         if self.backend == "cholmod":
             if ordering is None:
                 ordering = "metis" if K.shape[0] >= self.METIS_MIN else "amd"
@@ -89,7 +146,16 @@ class SPDFactor:
     def refactor(self, K: sp.spmatrix) -> "SPDFactor":
         """Factor new values on the pattern of the matrix this factor was made with."""
         K = sp.csc_matrix(K)
-        if self.backend == "cholmod":
+        if self.backend == "pardiso":
+            from .pardiso import PardisoError
+
+            try:
+                self._chol.refactor(self._lower(K))
+            except PardisoError as e:
+                if e.code in (-4, -7):
+                    raise NotPositiveDefinite(str(e)) from e
+                raise
+        elif self.backend == "cholmod":
             # CHOLMOD reads the lower triangle of K only: a full K and its tril factor alike
             try:
                 with warnings.catch_warnings():
@@ -107,7 +173,13 @@ class SPDFactor:
                 raise NotPositiveDefinite(str(e)) from e
         return self
 
+    def _lower(self, K: sp.csc_matrix) -> sp.csc_matrix:
+        """K's lower triangle with every diagonal entry (a lower K as it is, when it has them)."""
+        return _with_diagonal(K if self.lower else sp.tril(K, format="csc"))
+
     def solve(self, r: np.ndarray) -> np.ndarray:
+        if self.backend == "pardiso":
+            return self._chol.solve(r)
         if self.backend == "cholmod":
             return self._chol(r)
         return self._lu.solve(r)
@@ -115,6 +187,8 @@ class SPDFactor:
     @property
     def nnz(self) -> int:
         """Nonzeros of the factor(s): L for Cholesky, L + U for LU."""
+        if self.backend == "pardiso":
+            return self._chol.nnz
         if self.backend == "cholmod":
             return int(self._chol.L().nnz)
         return int(self._lu.L.nnz + self._lu.U.nnz)
