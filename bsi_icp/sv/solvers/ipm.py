@@ -365,10 +365,13 @@ def _sym(A):
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
-    ``threads``: numba threads for the block kernels (None: 1 below ``THREADS_MIN`` LMI blocks,
-    where the factorization dominates and threads beside it cost more than they save, else
-    all). Measured with OpenBLAS's threads no longer spinning after the factorization
-    (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs each: 6.40-6.84 s with the
+    ``threads``: numba threads for the block kernels (None: all; with CHOLMOD, 1 below
+    ``THREADS_MIN`` LMI blocks, where the factorization dominates and numba's threads beside
+    OpenBLAS's cost more than they save). PARDISO runs on numba's OpenMP runtime, and there all
+    threads throughout are as fast or faster: 5 bench rounds of ``active``, 3 alternating runs,
+    at 4 752 tets 2.73-2.91 s against 2.79-2.94 s with the threshold, at 756 tets 0.40-0.57 s
+    against 0.56-0.71 s. With CHOLMOD, measured with OpenBLAS's threads no longer spinning
+    after the factorization (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs each: 6.40-6.84 s with the
     threshold at 4 000 blocks, 6.55-6.91 s at 500, 7.71-8.16 s on one thread throughout (the
     full rounds, 9 504 blocks, 2.1-2.4 s on 2 threads against 2.6-3.0 s; the warm relaxations,
     about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s on 2). At 17 010 tets the warm
@@ -407,7 +410,10 @@ class IPMSolver:
 
         before = numba.get_num_threads()
         blocks = sum(len(b.idx) for b in (problem.upper, problem.lower) if b is not None)
-        want = self.threads if self.threads is not None else (1 if blocks < self.THREADS_MIN else before)
+        from . import spd
+
+        small = blocks < self.THREADS_MIN and spd.default_backend() == "cholmod"
+        want = self.threads if self.threads is not None else (1 if small else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
             with threadpool_limits(limits={"libscipy_openblas": 1}):
