@@ -110,11 +110,15 @@ class StepProblem:
         """What the bounds are checked against, measured at x: ``smax`` σmax(A_j) on the upper
         blocks (order of ``upper.idx``); ``lmin`` λmin(sym R_jᵀA_j), ``smin`` σmin(A_j) and
         ``det`` det A_j on the lower ones (order of ``lower.idx``). One batched SVD covers both
-        kinds of block. Pass the result to :meth:`bound_gaps` and :meth:`residuals` to measure
-        once."""
+        kinds of block (3×3 blocks: one compiled pass, :mod:`.measures`). Pass the result to
+        :meth:`bound_gaps` and :meth:`residuals` to measure once."""
         A = self.blocks(x)
         up = self.upper.idx if self.upper is not None else np.zeros(0, np.int64)
         lo = self.lower.idx if self.lower is not None else np.zeros(0, np.int64)
+        if self.d == 3:
+            from .measures import measure3
+
+            return measure3(A, self.rotations() if len(lo) else None, up, lo)
         both, inv = np.unique(np.concatenate([up, lo]), return_inverse=True)
         sv = np.linalg.svd(A[both], compute_uv=False) if len(both) else np.zeros((0, A.shape[1]))
         out = {"smax": sv[inv[:len(up)], 0]}

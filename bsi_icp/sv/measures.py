@@ -1,0 +1,73 @@
+"""What the bounds of a StepProblem are checked against, for 3×3 blocks, compiled (numba).
+
+For each block A_j (3×3):
+
+    σmax(A_j), σmin(A_j)     from the eigenvalues of AᵀA (σ² ascending, cyclic Jacobi),
+    λmin(sym R_jᵀA_j)        the least eigenvalue of ½(RᵀA + AᵀR),
+    det A_j                  by cofactors.
+
+σ from AᵀA is accurate to about ε σmax²/σmin absolutely, 1e-15 for the σmax/σmin ≤ 100 of any
+bounded map, far below the certificate's 1e-9. One parallel pass replaces a batched LAPACK SVD,
+an eigvalsh and a det (17 010 blocks: about 0.045 s in numpy, called several times per round by
+the active set and the certificates).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .solvers.kernels import eigh3
+
+
+_CHUNK = 256  # blocks per parallel task: scratch allocated once per chunk
+
+
+@njit(cache=True, parallel=True)
+def _measure(A, R, up, lo, smax, smin, lmin, det):
+    n = len(up) + len(lo)
+    for ch in prange((n + _CHUNK - 1) // _CHUNK):
+        lam = np.empty(3)
+        Q = np.empty((3, 3))
+        a = np.empty((3, 3))
+        g = np.empty((3, 3))
+        for t in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            j = up[t] if t < len(up) else lo[t - len(up)]
+            M = A[j]
+            for r in range(3):   # AᵀA, upper triangle
+                for c in range(r, 3):
+                    g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
+            eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+            if t < len(up):
+                smax[t] = np.sqrt(max(lam[2], 0.0))
+                continue
+            i = t - len(up)
+            smin[i] = np.sqrt(max(lam[0], 0.0))
+            Rj = R[j]
+            for r in range(3):   # sym(RᵀA), upper triangle
+                for c in range(r, 3):
+                    v = 0.0
+                    for k in range(3):
+                        v += Rj[k, r] * M[k, c] + Rj[k, c] * M[k, r]
+                    g[r, c] = 0.5 * v
+            eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+            lmin[i] = lam[0]
+            det[i] = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+                      - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+                      + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+def measure3(A: np.ndarray, R: np.ndarray | None, up: np.ndarray, lo: np.ndarray) -> dict:
+    """``A (m, 3, 3)``, ``R (m, 3, 3)`` (needed when ``lo`` is not empty), block indices ``up``
+    and ``lo``. Returns ``smax (len up)`` and ``lmin``, ``smin``, ``det (len lo)``."""
+    A = np.ascontiguousarray(A, dtype=float)
+    up = np.ascontiguousarray(up, dtype=np.int64)
+    lo = np.ascontiguousarray(lo, dtype=np.int64)
+    Rc = np.ascontiguousarray(R, dtype=float) if len(lo) else np.zeros((1, 3, 3))
+    smax = np.empty(len(up))
+    smin, lmin, det = np.empty(len(lo)), np.empty(len(lo)), np.empty(len(lo))
+    _measure(A, Rc, up, lo, smax, smin, lmin, det)
+    out = {"smax": smax}
+    if len(lo):
+        out.update(lmin=lmin, smin=smin, det=det)
+    return out

@@ -1,0 +1,48 @@
+"""The compiled block measurements match LAPACK's SVD, eigvalsh and det, also on the blocks
+where a 3×3 eigensolver is least accurate (repeated singular values, near-singular blocks,
+reflections)."""
+
+import numpy as np
+
+from bsi_icp.sv.measures import measure3
+from bsi_icp.sv.polar import closest_rotation
+
+
+def _blocks(rng, m):
+    A = rng.standard_normal((m, 3, 3))
+    Q = closest_rotation(rng.standard_normal((m, 3, 3)))
+    A[: m // 6] = Q[: m // 6]                                   # rotations: σ = 1, 1, 1
+    A[m // 6: m // 3] = 2.5 * Q[m // 6: m // 3]                 # scaled rotations
+    A[m // 3: m // 2] = Q[m // 3: m // 2] @ np.diag([1.0, 1.0, 1e-7])   # nearly singular
+    A[m // 2: 2 * m // 3] = Q[m // 2: 2 * m // 3] @ np.diag([1.0, 1.0, -1.0])   # reflections
+    A[2 * m // 3: 2 * m // 3 + 5] = 0.0                          # zero blocks
+    return A
+
+
+def test_measures_match_lapack():
+    rng = np.random.default_rng(0)
+    m = 3000
+    A = _blocks(rng, m)
+    R = closest_rotation(A + 0.1 * rng.standard_normal((m, 3, 3)))
+    up = rng.permutation(m)[: 2 * m // 3]
+    lo = np.sort(rng.permutation(m)[: m // 2])
+    out = measure3(A, R, up, lo)
+    sv = np.linalg.svd(A, compute_uv=False)
+    M = np.einsum("jca,jcb->jab", R[lo], A[lo])
+    lmin = np.linalg.eigvalsh(0.5 * (M + M.transpose(0, 2, 1)))[:, 0]
+    assert np.abs(out["smax"] - sv[up, 0]).max() < 1e-13
+    # σmin from AᵀA: accurate to ε σmax² / σmin in absolute terms, and to ~1e-8 at σ = 1e-7
+    assert np.abs(out["smin"] - sv[lo, -1]).max() < 1e-8
+    big = sv[lo, -1] > 1e-3
+    assert np.abs(out["smin"][big] - sv[lo, -1][big]).max() < 1e-13
+    assert np.abs(out["lmin"] - lmin).max() < 1e-13
+    assert np.abs(out["det"] - np.linalg.det(A[lo])).max() < 1e-13
+    assert (out["det"][np.isin(lo, np.arange(m // 2, 2 * m // 3))] < 0).all()
+
+
+def test_no_lower_blocks_needs_no_rotations():
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((10, 3, 3))
+    out = measure3(A, None, np.arange(10), np.zeros(0, np.int64))
+    assert set(out) == {"smax"}
+    assert np.allclose(out["smax"], np.linalg.svd(A, compute_uv=False)[:, 0], atol=1e-13)
