@@ -224,8 +224,8 @@ def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Gro
 class BorderedFactor:
     """Solve K y = r for sparse SPD K, given by its lower triangle (CSC), whose few dense
     columns (a bound variable shared by every block, like the bsi scale s) are split off:
-    K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (CHOLMOD, or
-    SuperLU without scikit-sparse), and the small dense Schur complement C − Bᵀ A⁻¹ B by
+    K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (PARDISO, CHOLMOD
+    or SuperLU), and the small dense Schur complement C − Bᵀ A⁻¹ B by
     Cholesky. A dense column makes SuperLU's factor several times costlier (a 5 000-tet
     interior cage: 0.95 s with it, 0.24 s without). CHOLMOD and PARDISO order it last
     themselves, where it adds one row to L: they get the whole matrix (``split`` None: split for
@@ -371,11 +371,12 @@ class IPMSolver:
     threads throughout are as fast or faster: 5 bench rounds of ``active``, 3 alternating runs,
     at 4 752 tets 2.73-2.91 s against 2.79-2.94 s with the threshold, at 756 tets 0.40-0.57 s
     against 0.56-0.71 s. With CHOLMOD, measured with OpenBLAS's threads no longer spinning
-    after the factorization (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs each: 6.40-6.84 s with the
-    threshold at 4 000 blocks, 6.55-6.91 s at 500, 7.71-8.16 s on one thread throughout (the
-    full rounds, 9 504 blocks, 2.1-2.4 s on 2 threads against 2.6-3.0 s; the warm relaxations,
-    about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s on 2). At 17 010 tets the warm
-    relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads against 3.0-3.9 s on 1.
+    after the factorization (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs
+    each: 6.40-6.84 s with the threshold at 4 000 blocks, 6.55-6.91 s at 500, 7.71-8.16 s on
+    one thread throughout (the full rounds, 9 504 blocks, 2.1-2.4 s on 2 threads against
+    2.6-3.0 s; the warm relaxations, about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s
+    on 2). At 17 010 tets the warm relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads
+    against 3.0-3.9 s on 1.
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``opt_tol``: the solve also stops once the
     gap, which bounds f(x) − f*, is this small relative to |f(x)| (warm rounds, where the

@@ -15,9 +15,9 @@ its first call, so that it shares the runtime and its two threads with numba's k
 CHOLMOD rather than start a second OpenMP runtime that would spin beside them.
 
 Why PARDISO (measured on this 2-core machine, the captured Newton matrix of a 17 010-tet cold
-round, N = 10 801): a numerical factorization takes 0.083-0.089 s against CHOLMOD's 0.12-0.13 s
-on OpenBLAS; a whole cold round of the interior point 3.9 s against 5.6-5.9 s, three alternating
-runs each, the same 20 iterations and objective (``docs/solver.md``).
+round, N = 10 801): a numerical factorization takes 0.080-0.088 s against CHOLMOD's 0.12-0.13 s
+on OpenBLAS; a whole cold round of the interior point 4.05-4.84 s against 5.73-6.71 s, three
+alternating runs each, the same 20 iterations and objective (``docs/solver.md``).
 """
 
 from __future__ import annotations
