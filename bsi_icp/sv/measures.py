@@ -7,54 +7,53 @@ For each block A_j (3×3):
     det A_j                  by cofactors.
 
 σ from AᵀA is accurate to about ε σmax²/σmin absolutely, 1e-15 for the σmax/σmin ≤ 100 of any
-bounded map, far below the certificate's 1e-9. One parallel pass replaces a batched LAPACK SVD,
-an eigvalsh and a det (17 010 blocks: about 0.045 s in numpy, called several times per round by
-the active set and the certificates).
+bounded map, far below the certificate's 1e-9. One compiled pass replaces a batched LAPACK SVD,
+an eigvalsh and a det (17 010 blocks: 25 ms against 46 ms in numpy; the active set, the re-fit
+and every certificate measure several times per round).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .solvers.kernels import eigh3
 
 
-_CHUNK = 256  # blocks per parallel task: scratch allocated once per chunk
-
-
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _measure(A, R, up, lo, smax, smin, lmin, det):
+    # serial on purpose: a parallel version (prange over chunks of blocks, 15 ms against 25 ms
+    # for 17 010 blocks) made whole registrations slower, by competing with the solver's OpenMP
+    # threads (teeth x03 -> x04: 28.3-29.7 s against 20.8-21.3 s serial, 21.7-24.0 s numpy)
+    lam = np.empty(3)
+    Q = np.empty((3, 3))
+    a = np.empty((3, 3))
+    g = np.empty((3, 3))
     n = len(up) + len(lo)
-    for ch in prange((n + _CHUNK - 1) // _CHUNK):
-        lam = np.empty(3)
-        Q = np.empty((3, 3))
-        a = np.empty((3, 3))
-        g = np.empty((3, 3))
-        for t in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
-            j = up[t] if t < len(up) else lo[t - len(up)]
-            M = A[j]
-            for r in range(3):   # AᵀA, upper triangle
-                for c in range(r, 3):
-                    g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
-            eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
-            if t < len(up):
-                smax[t] = np.sqrt(max(lam[2], 0.0))
-                continue
-            i = t - len(up)
-            smin[i] = np.sqrt(max(lam[0], 0.0))
-            Rj = R[j]
-            for r in range(3):   # sym(RᵀA), upper triangle
-                for c in range(r, 3):
-                    v = 0.0
-                    for k in range(3):
-                        v += Rj[k, r] * M[k, c] + Rj[k, c] * M[k, r]
-                    g[r, c] = 0.5 * v
-            eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
-            lmin[i] = lam[0]
-            det[i] = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-                      - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-                      + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    for t in range(n):
+        j = up[t] if t < len(up) else lo[t - len(up)]
+        M = A[j]
+        for r in range(3):   # AᵀA, upper triangle
+            for c in range(r, 3):
+                g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
+        eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+        if t < len(up):
+            smax[t] = np.sqrt(max(lam[2], 0.0))
+            continue
+        i = t - len(up)
+        smin[i] = np.sqrt(max(lam[0], 0.0))
+        Rj = R[j]
+        for r in range(3):   # sym(RᵀA), upper triangle
+            for c in range(r, 3):
+                v = 0.0
+                for k in range(3):
+                    v += Rj[k, r] * M[k, c] + Rj[k, c] * M[k, r]
+                g[r, c] = 0.5 * v
+        eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+        lmin[i] = lam[0]
+        det[i] = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+                  - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+                  + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
 
 
 def measure3(A: np.ndarray, R: np.ndarray | None, up: np.ndarray, lo: np.ndarray) -> dict:
