@@ -5,8 +5,9 @@ PARDISO takes a symmetric matrix as its upper triangle in CSR. The lower triangl
 rows i ≥ j, which are the columns of row j of triu(K). So ``PardisoFactor`` hands the CSC arrays
 over as they are, zero-based (iparm[34] = 1), with no copy or transpose.
 
-    f = PardisoFactor(L)   # L = tril(K), CSC with sorted indices and every diagonal entry
-    f.refactor(L2)         # same pattern, new values: phase 22 (numerical factorization)
+    f = PardisoFactor(L)   # L = tril(K), CSC with sorted indices and every diagonal entry:
+                           # phase 11 (ordering, symbolic analysis)
+    f.refactor(L2)         # values on that pattern: phase 22 (numerical factorization)
     y = f.solve(r)         # phase 33, r (N,) or (N, k)
 
 The library is the ``mkl`` wheel's ``libmkl_rt`` (extra ``mkl``), found under ``sys.prefix``;
@@ -121,8 +122,9 @@ def _release(lib, pt, ip, n):
 
 class PardisoFactor:
     """LLᵀ of a sparse SPD K given by its lower triangle in CSC (sorted row indices, every
-    diagonal entry stored). The ordering and symbolic analysis (phase 11) are made once;
-    ``refactor`` takes new values on the same pattern (phase 22); ``solve`` runs phase 33."""
+    diagonal entry stored). The ordering and symbolic analysis (phase 11) are made once, by the
+    constructor; ``refactor`` factors values on that pattern (phase 22), before the first
+    ``solve`` (phase 33) too."""
 
     def __init__(self, L: sp.csc_matrix):
         lib = library()
@@ -139,7 +141,6 @@ class PardisoFactor:
         self._data = None
         self._finalizer = weakref.finalize(self, _release, lib, self.pt, self.iparm, n)
         self._call(11, np.ascontiguousarray(L.data, dtype=float))
-        self.refactor(L)
 
     def _call(self, phase: int, data: np.ndarray, b: np.ndarray | None = None, x: np.ndarray | None = None):
         err = ctypes.c_int32(0)
@@ -165,6 +166,8 @@ class PardisoFactor:
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         """K y = r for r of shape (N,) or (N, k)."""
+        if self._data is None:
+            raise RuntimeError("PardisoFactor.solve: no values factored yet (call refactor)")
         r = np.asarray(r, dtype=float)
         b = np.asfortranarray(r) if r.ndim == 2 else np.ascontiguousarray(r)
         x = np.empty_like(b)

@@ -120,16 +120,10 @@ class SPDFactor:
         self.ordering = None
         K = sp.csc_matrix(K)
         if self.backend == "pardiso":
-            from .pardiso import PardisoError, PardisoFactor
+            from .pardiso import PardisoFactor
 
             self.ordering = "metis"
-            try:
-                self._chol = PardisoFactor(self._lower(K))
-            except PardisoError as e:
-                if e.code in (-4, -7):
-                    raise NotPositiveDefinite(str(e)) from e
-                raise
-            return
+            self._chol = PardisoFactor(self._lower(K))   # the analysis; refactor below factors
         if self.backend == "cholmod":
             if ordering is None:
                 ordering = "metis" if K.shape[0] >= self.METIS_MIN else "amd"
