@@ -8,7 +8,7 @@ For each block A_j (3×3):
 
 σ from AᵀA is accurate to about ε σmax²/σmin absolutely, 1e-15 for the σmax/σmin ≤ 100 of any
 bounded map, far below the certificate's 1e-9. One compiled pass replaces a batched LAPACK SVD,
-an eigvalsh and a det (17 010 blocks: 25 ms against 46 ms in numpy; the active set, the re-fit
+an eigvalsh and a det (17 010 blocks: 17 ms against 46 ms in numpy; the active set, the re-fit
 and every certificate measure several times per round).
 """
 
@@ -21,7 +21,7 @@ from .solvers.kernels import eigh3
 
 
 @njit(cache=True)
-def _measure(A, R, up, lo, smax, smin, lmin, det):
+def _measure(A, R, both, lo, svmax, svmin, lmin, det):
     # serial on purpose: a parallel version (prange over chunks of blocks, 15 ms against 25 ms
     # for 17 010 blocks) made whole registrations slower, by competing with the solver's OpenMP
     # threads (teeth x03 -> x04: 28.3-29.7 s against 20.8-21.3 s serial, 21.7-24.0 s numpy)
@@ -29,19 +29,17 @@ def _measure(A, R, up, lo, smax, smin, lmin, det):
     Q = np.empty((3, 3))
     a = np.empty((3, 3))
     g = np.empty((3, 3))
-    n = len(up) + len(lo)
-    for t in range(n):
-        j = up[t] if t < len(up) else lo[t - len(up)]
-        M = A[j]
+    for t in range(len(both)):      # σ² = eig(AᵀA), once per block with any bound
+        M = A[both[t]]
         for r in range(3):   # AᵀA, upper triangle
             for c in range(r, 3):
                 g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
         eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
-        if t < len(up):
-            smax[t] = np.sqrt(max(lam[2], 0.0))
-            continue
-        i = t - len(up)
-        smin[i] = np.sqrt(max(lam[0], 0.0))
+        svmax[t] = np.sqrt(max(lam[2], 0.0))
+        svmin[t] = np.sqrt(max(lam[0], 0.0))
+    for i in range(len(lo)):        # λmin(sym RᵀA) and det on the lower blocks
+        j = lo[i]
+        M = A[j]
         Rj = R[j]
         for r in range(3):   # sym(RᵀA), upper triangle
             for c in range(r, 3):
@@ -60,13 +58,14 @@ def measure3(A: np.ndarray, R: np.ndarray | None, up: np.ndarray, lo: np.ndarray
     """``A (m, 3, 3)``, ``R (m, 3, 3)`` (needed when ``lo`` is not empty), block indices ``up``
     and ``lo``. Returns ``smax (len up)`` and ``lmin``, ``smin``, ``det (len lo)``."""
     A = np.ascontiguousarray(A, dtype=float)
-    up = np.ascontiguousarray(up, dtype=np.int64)
+    up = np.asarray(up, dtype=np.int64)
     lo = np.ascontiguousarray(lo, dtype=np.int64)
+    both, inv = np.unique(np.concatenate([up, lo]), return_inverse=True)
     Rc = np.ascontiguousarray(R, dtype=float) if len(lo) else np.zeros((1, 3, 3))
-    smax = np.empty(len(up))
-    smin, lmin, det = np.empty(len(lo)), np.empty(len(lo)), np.empty(len(lo))
-    _measure(A, Rc, up, lo, smax, smin, lmin, det)
-    out = {"smax": smax}
+    svmax, svmin = np.empty(len(both)), np.empty(len(both))
+    lmin, det = np.empty(len(lo)), np.empty(len(lo))
+    _measure(A, Rc, both, lo, svmax, svmin, lmin, det)
+    out = {"smax": svmax[inv[:len(up)]]}
     if len(lo):
-        out.update(lmin=lmin, smin=smin, det=det)
+        out.update(lmin=lmin, smin=svmin[inv[len(up):]], det=det)
     return out
