@@ -221,3 +221,69 @@ def test_predictor_direction_blocks_match_the_full_ones(p):
     np.testing.assert_allclose(st, sym(Rinv @ dS @ Rinv.transpose(0, 2, 1)), atol=1e-11)
     np.testing.assert_allclose(zt, X - st, atol=1e-12)
     np.testing.assert_allclose(dY, sym(Rinv.transpose(0, 2, 1) @ zt @ Rinv), atol=1e-11)
+
+
+@pytest.mark.parametrize("energy,space,hard", CASES, ids=[f"{e}-{s.name}-{'hard' if h else 'soft'}" for e, s, h in CASES])
+def test_ipm_with_centrality_correctors_matches_clarabel(energy, space, hard):
+    """Correctors forced on (``corr_fill`` 0; these cages are below the default's fill): the same
+    minimizer, certified."""
+    p = instance(energy, space, hard)
+    ref = get_solver("clarabel").solve(p)
+    res = IPMSolver(corr_fill=0.0).solve(p)
+    assert res.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-8)
+    assert res.info["certified"]
+
+
+def test_centrality_correctors_are_taken_and_save_iterations():
+    p = instance("aaap", Space("bsi", 1.2))
+    plain = IPMSolver(correctors=0, aff_quantile=0.0).solve(p)
+    corr = IPMSolver(corr_fill=0.0).solve(p)
+    assert plain.info["correctors"] == 0 and corr.info["correctors"] > 0
+    assert corr.iterations < plain.iterations
+    # below the default fill (this cage's factor is nearly dense but tiny) none are tried
+    assert IPMSolver().solve(p).info["correctors"] == 0
+
+
+@pytest.mark.parametrize("p", [3, 4, 6])
+def test_block_steps_are_each_blocks_exact_step(p):
+    from bsi_icp.sv.solvers import ipm_kernels as kern
+    from bsi_icp.sv.solvers.ipm import _pairs
+
+    rng = np.random.default_rng(3)
+    lam = rng.uniform(0.1, 2.0, (500, p))
+    D = rng.standard_normal((500, p, p))
+    D[:50] *= 1e-3                           # blocks the whole step keeps inside
+    s = 1.0 / np.sqrt(lam)
+    E = s[:, :, None] * (0.5 * (D + D.transpose(0, 2, 1))) * s[:, None, :]
+    emin = np.linalg.eigvalsh(E)[:, 0]
+    exact = np.where(emin < 0, np.minimum(1.0, -1.0 / np.minimum(emin, -1e-300)), 1.0)
+    got = kern.block_steps(lam, np.ascontiguousarray(D), _pairs(p))
+    np.testing.assert_allclose(got, exact, rtol=1e-10)
+    assert (got[:50] == 1.0).all() and (got < 1.0).any()
+
+
+@pytest.mark.parametrize("p", [3, 6])
+def test_centrality_correction_moves_the_trial_products_into_the_band(p):
+    """V = sym((Λ + a s̃)(Λ + a z̃)) = Q diag(v) Qᵀ: the correction is Q diag(c) Qᵀ with
+    c = lo − v below lo, max(hi − v, −hi) above hi, 0 between."""
+    from bsi_icp.sv.solvers import ipm_kernels as kern
+    from bsi_icp.sv.solvers.ipm import _pairs
+
+    rng = np.random.default_rng(5)
+    k, a, lo, hi = 400, 0.8, 0.1, 10.0
+    lam = rng.uniform(0.2, 2.0, (k, p))
+    st = 0.5 * rng.standard_normal((k, p, p))
+    zt = 0.5 * rng.standard_normal((k, p, p))
+    st, zt = st + st.transpose(0, 2, 1), zt + zt.transpose(0, 2, 1)
+    st[:100] *= 1e-3
+    zt[:100] *= 1e-3
+    lam[:100] = 1.0                           # V ≈ I: inside the band, no correction
+    S = np.eye(p) * lam[:, None, :] + a * st
+    Z = np.eye(p) * lam[:, None, :] + a * zt
+    V = 0.5 * (S @ Z + Z @ S)
+    v, Q = np.linalg.eigh(V)
+    c = np.where(v < lo, lo - v, np.where(v > hi, np.maximum(hi - v, -hi), 0.0))
+    ref = np.einsum("kab,kb,kcb->kac", Q, c, Q)
+    got = kern.centrality_correction(lam, st, zt, a, lo, hi, _pairs(p))
+    np.testing.assert_allclose(got, ref, atol=1e-10)
+    assert np.abs(got[:100]).max() == 0.0 and np.abs(got[100:]).max() > 0.0

@@ -25,9 +25,22 @@ NT scaling per block (CVXOPT, §4.2 of "The CVXOPT linear and quadratic cone pro
 with Cholesky factors S = L_s L_sᵀ, Y = L_y L_yᵀ and the SVD L_yᵀ L_s = U Λ Vᵀ,
 R = L_s V Λ^{-1/2} gives Rᵀ Y R = R⁻¹ S R⁻ᵀ = Λ, W(u) = Rᵀ u R and W_nt = R Rᵀ.
 
+Each iteration is Mehrotra's predictor-corrector, with two changes for many small cones:
+σ = (1 − α_aff)³ takes α_aff as the ``aff_quantile`` quantile of the blocks' own affine steps,
+not their minimum, and up to ``correctors`` Gondzio centrality correctors follow on the same
+factor, pushing the blocks whose trial products λ∘λ leave [0.1σμ, 10σμ] back into that band
+(:func:`.ipm_kernels.centrality_correction`); a corrector is kept when it lengthens the step
+by a tenth of what it aimed at. On the 16 000-tet bench round the affine step was held to
+0.3-0.5 by a tail of badly centred blocks (its 1 % quantile was 0.65-0.95) and the corrector
+step by 1-100 blocks out of 34 020. Correctors are tried when the factor has at least
+``corr_fill`` nonzeros per column (a factorization then costs hundreds of solves): cold
+64 680-tet round 16 iterations against 25, 28.0-28.4 s against 31.7 s; 17 010 tets 14 against
+20 iterations at the same time; none below about 4 000 tets, where they saved no time.
+
 The iterates stay in the interior of the cones (step to 99 % of the boundary); the method
-stops when the relative primal and dual residuals are ≤ ``tol`` and the gap is ≤ ``tol``
-relative to the objective in d or ≤ ``opt_tol`` relative to the full objective f(x). Selection
+stops when the relative primal and dual residuals are ≤ ``tol`` and the gap, which bounds
+f(x) − f*, is ≤ ``opt_tol`` relative to the full objective f(x) (or ≤ tol/100 relative to the
+objective in d, for an f near 0). Selection
 equalities (hard handles) are eliminated; a problem with general equalities raises SolverError
 so that the caller can use clarabel.
 """
@@ -377,11 +390,16 @@ class IPMSolver:
     2.6-3.0 s; the warm relaxations, about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s
     on 2). At 17 010 tets the warm relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads
     against 3.0-3.9 s on 1.
-    ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
-    the warm iterate, as in the clarabel backend); ``opt_tol``: the solve also stops once the
-    gap, which bounds f(x) − f*, is this small relative to |f(x)| (warm rounds, where the
-    objective in d is far below f: on the 4 752-tet bench's rounds 2 and 3, 14 and 12
-    iterations instead of 15 and 13; cold rounds, where it is far above, stop on ``tol``).
+    ``tol``: relative primal/dual residual (objective scaled to order one, relative to the
+    warm iterate, as in the clarabel backend); ``opt_tol``: the solve stops once the gap, which
+    bounds f(x) − f*, is this small relative to |f(x)| (or, for an f near 0, tol/100 relative to
+    the objective in d). A gap relative to the objective in d alone let a cold round whose
+    objective falls 4·10⁴-fold stop 5e-5 above f* (tests: ``arap``/bsi with correctors).
+    ``correctors``, ``aspire``, ``beta``, ``gain``, ``aff_quantile``, ``corr_fill``: the
+    centrality correctors (at most ``correctors`` per iteration, each aiming at the step
+    α + ``aspire``, band ``beta`` × σμ, kept when the step grows by ``gain`` of the aim), the
+    quantile of the blocks' affine steps that sets σ, and the factor's nonzeros per column
+    from which correctors are tried (module docstring).
     ``margin``: relative tightening of the block bounds so that the residual left at ``tol``
     cannot put a block outside its bound.
     ``start_shift``: the least eigenvalue the starting slacks are shifted up to (None: 1e-2 from
@@ -394,13 +412,17 @@ class IPMSolver:
     name = "ipm"
     THREADS_MIN = 4000  # LMI blocks
 
-    def __init__(self, tol: float = 1e-8, opt_tol: float = 1e-7, max_iter: int = 80, margin: float = 1e-7,
+    def __init__(self, tol: float = 1e-8, opt_tol: float = 1e-6, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
-                 threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3):
+                 threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3,
+                 correctors: int = 3, aspire: float = 0.3, beta: tuple = (0.1, 10.0), gain: float = 0.1,
+                 aff_quantile: float = 0.01, corr_fill: float = 200.0):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.opt_tol = opt_tol
+        self.opt_tol, self.gap_floor = opt_tol, 1e-2 * tol
         self.start_shift, self.cold_turn = start_shift, cold_turn
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
+        self.correctors, self.aspire, self.beta, self.gain = int(correctors), float(aspire), tuple(beta), float(gain)
+        self.aff_quantile, self.corr_fill = float(aff_quantile), float(corr_fill)
         self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
@@ -507,7 +529,7 @@ class IPMSolver:
                      np.abs(hin).max(initial=0.0))
         qscale = max(1.0, np.abs(q[free]).max(initial=0.0))
         reg = 1e-13 * max(1.0, np.abs(P.diagonal()).max(initial=0.0))
-        status, it, history = "max_iter", 0, []
+        status, it, history, n_corr = "max_iter", 0, [], 0
         lu = None
         from . import ipm_kernels as kern
 
@@ -532,7 +554,7 @@ class IPMSolver:
             history.append((pres, dres, rgap))
             if self.verbose:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
-            if pres <= self.tol and dres <= self.tol and (rgap <= self.tol or fgap <= self.opt_tol):
+            if pres <= self.tol and dres <= self.tol and (fgap <= self.opt_tol or rgap <= self.gap_floor):
                 status = "solved"
                 break
             if it > 25 and pres > 1e3 * self.tol and pres > 0.5 * history[-11][0]:
@@ -617,13 +639,52 @@ class IPMSolver:
             ds_aff_in = -lam_in ** 2
             aff = direction(ds_aff, ds_aff_in, full=False)
             a_aff = max_alpha(aff[3], aff[4], aff[7], aff[8])
+            # correctors where a solve costs little beside a factorization (Gondzio's rule, on
+            # the factor's mean column count: a factorization costs about that many solves)
+            n_try = self.correctors if lu.spd.nnz >= self.corr_fill * len(free) else 0
+            if n_try and self.aff_quantile > 0.0:
+                # σ from a quantile of the blocks' own affine steps, not their minimum: a tail
+                # of badly centred blocks would otherwise hold μ's decrease back for all
+                # (from every ``stride``-th block: a quantile needs no more than 2¹⁴ samples)
+                per = []
+                for g, (_, lb, _), st, zt in zip(groups, scal, aff[3], aff[4]):
+                    stride = max(1, g.k >> 14)
+                    lb, st, zt = (np.ascontiguousarray(a[::stride]) for a in (lb, st, zt))
+                    per.append(np.minimum(kern.block_steps(lb, st, _pairs(g.p)), kern.block_steps(lb, zt, _pairs(g.p))))
+                a_aff = max(a_aff, float(np.quantile(np.concatenate(per), self.aff_quantile)))
             sigma = float(np.clip((1.0 - a_aff) ** 3, 0.0, 1.0))
             # corrector: −λ∘λ − (W⁻ᵀΔs_a)∘(WΔz_a) + σμe
             ds_c = [kern.corrector_target(lam, st, zt, sigma * mu)
                     for (Rinv, lam, G), st, zt in zip(scal, aff[3], aff[4])]
             ds_c_in = -lam_in ** 2 - aff[7] * aff[8] + sigma * mu
             dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti = direction(ds_c, ds_c_in)
-            alpha = min(1.0, self.step * max_alpha(dSt, dYt, sti, zti))
+            a_max = max_alpha(dSt, dYt, sti, zti)
+            lo, hi = self.beta[0] * sigma * mu, self.beta[1] * sigma * mu
+            for _ in range(n_try):
+                # Gondzio's centrality correctors: the few blocks that stop the step short
+                # are pushed back toward the central path, on the same factor
+                if a_max >= 1.0:
+                    break
+                a_try = min(1.0, a_max + self.aspire)
+                corr = [kern.centrality_correction(lb, st, zt, a_try, lo, hi, _pairs(g.p))
+                        for g, (_, lb, _), st, zt in zip(groups, scal, dSt, dYt)]
+                if Ain is not None:
+                    v = (lam_in + a_try * sti) * (lam_in + a_try * zti)
+                    c_in = np.where(v < lo, lo - v, np.where(v > hi, np.maximum(hi - v, -hi), 0.0))
+                else:
+                    c_in = ds_c_in
+                if not any(c.any() for c in corr) and not (Ain is not None and c_in.any()):
+                    break
+                ds_try = [a + b for a, b in zip(ds_c, corr)]
+                ds_try_in = ds_c_in + c_in if Ain is not None else ds_c_in
+                cand = direction(ds_try, ds_try_in)
+                a_new = max_alpha(cand[3], cand[4], cand[7], cand[8])
+                if a_new < a_max + self.gain * (a_try - a_max):
+                    break
+                ds_c, ds_c_in, a_max = ds_try, ds_try_in, a_new
+                dd, dS, dY, dSt, dYt, dsi, dyi, sti, zti = cand
+                n_corr += 1
+            alpha = min(1.0, self.step * a_max)
             if self.verbose:
                 print(f"    a_aff {a_aff:.3f} sigma {sigma:.3e} alpha {alpha:.3f} mu {mu:.2e}")
             d = d + alpha * dd
@@ -650,5 +711,5 @@ class IPMSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
-                                "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1],
+                                "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1], "correctors": n_corr,
                                 "factor": lu.spd.backend if lu is not None else None})

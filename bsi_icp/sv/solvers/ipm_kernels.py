@@ -554,6 +554,115 @@ def corrector_target(lam, st, zt, smu):
 
 
 @njit(cache=True, inline="always")
+def _block_steps(lam, D, out, p, pairs):
+    k = D.shape[0]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        E = np.empty((p, p))
+        V = np.empty((p, p))
+        L = np.zeros((p, p))
+        w = np.empty(p)
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            for a in range(p):
+                for b in range(p):
+                    E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+            for a in range(p):
+                V[a, a] = E[a, a] + 1.0
+                for b in range(a + 1, p):
+                    V[a, b] = E[a, b]
+                    V[b, a] = E[a, b]
+            if _chol(V, L):
+                out[i] = 1.0
+                continue
+            _jacobi(E, V, w, pairs, 30, 0.0, False)
+            m = w.min()
+            out[i] = min(1.0, -1.0 / m) if m < 0.0 else 1.0
+
+
+@njit(parallel=True, cache=True)
+def block_steps(lam, D, pairs):
+    """Per block, the largest α ≤ 1 with diag(λ_i) + α D_i ⪰ 0 (k,) (Jacobi eigenvalues of
+    diag(λ)^{-1/2} sym(D_i) diag(λ)^{-1/2}; 1 where the whole step stays inside)."""
+    k, p, _ = D.shape
+    out = np.ones(k)
+    if p == 6:
+        _block_steps(lam, D, out, 6, _RR6)
+    elif p == 3:
+        _block_steps(lam, D, out, 3, _RR3)
+    else:
+        _block_steps(lam, D, out, p, pairs)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _centrality_correction(lam, st, zt, at, lo, hi, out, p, pairs):
+    k = st.shape[0]
+    for ch in prange((k + CHUNK - 1) // CHUNK):
+        Sx = np.empty((p, p))
+        Zx = np.empty((p, p))
+        Vm = np.empty((p, p))
+        Q = np.empty((p, p))
+        w = np.empty(p)
+        c = np.empty(p)
+        for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
+            for a in range(p):
+                for b in range(p):
+                    Sx[a, b] = at * st[i, a, b]
+                    Zx[a, b] = at * zt[i, a, b]
+                Sx[a, a] += lam[i, a]
+                Zx[a, a] += lam[i, a]
+            _sym_times(Sx, Zx, False, Vm, p)
+            inside = True            # Gershgorin: every eigenvalue of V within [lo, hi]
+            for a in range(p):
+                r = 0.0
+                for b in range(p):
+                    if b != a:
+                        r += abs(Vm[a, b])
+                if Vm[a, a] - r < lo or Vm[a, a] + r > hi:
+                    inside = False
+            if inside:
+                continue
+            _jacobi(Vm, Q, w, pairs)
+            any_c = False
+            for a in range(p):
+                v = w[a]
+                if v < lo:
+                    c[a] = lo - v
+                elif v > hi:
+                    c[a] = max(hi - v, -hi)
+                else:
+                    c[a] = 0.0
+                if c[a] != 0.0:
+                    any_c = True
+            if not any_c:
+                continue
+            for a in range(p):
+                for b in range(a, p):
+                    acc = 0.0
+                    for t in range(p):
+                        acc += Q[a, t] * c[t] * Q[b, t]
+                    out[i, a, b] = acc
+                    out[i, b, a] = acc
+
+
+@njit(parallel=True, cache=True)
+def centrality_correction(lam, st, zt, at, lo, hi, pairs):
+    """Gondzio's centrality correction per block in the scaled space (k, p, p): with the trial
+    scaled iterates s = diag(λ) + at·s̃ and z = diag(λ) + at·z̃ and V = sym(s z) = Q diag(v) Qᵀ,
+    the correction is Q diag(c) Qᵀ with c = lo − v where v < lo, max(hi − v, −hi) where
+    v > hi, 0 between (blocks whose Gershgorin discs of V lie in [lo, hi] are zero without a
+    decomposition). Sizes 3 and 6 compiled with p constant (as in :func:`nt_scaling`)."""
+    k, p, _ = st.shape
+    out = np.zeros((k, p, p))
+    if p == 6:
+        _centrality_correction(lam, st, zt, at, lo, hi, out, 6, _RR6)
+    elif p == 3:
+        _centrality_correction(lam, st, zt, at, lo, hi, out, 3, _RR3)
+    else:
+        _centrality_correction(lam, st, zt, at, lo, hi, out, p, pairs)
+    return out
+
+
+@njit(cache=True, inline="always")
 def _block_columns(indptr, indices, i, nz):
     """The sorted distinct column indices of rows i·nz … (i+1)·nz − 1 of a CSR matrix."""
     buf = np.sort(indices[indptr[i * nz]:indptr[(i + 1) * nz]])
