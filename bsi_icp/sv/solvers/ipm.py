@@ -31,16 +31,18 @@ not their minimum, and up to ``correctors`` Gondzio centrality correctors follow
 factor, pushing the blocks whose trial products λ∘λ leave [0.1σμ, 10σμ] back into that band
 (:func:`.ipm_kernels.centrality_correction`); a corrector is kept when it lengthens the step
 by a tenth of what it aimed at. On the 16 000-tet bench round the affine step was held to
-0.3-0.5 by a tail of badly centred blocks (its 1 % quantile was 0.65-0.95) and the corrector
-step by 1-100 blocks out of 34 020. Correctors are tried when the factor has at least
-``corr_fill`` nonzeros per column (a factorization then costs hundreds of solves): cold
-64 680-tet round 16 iterations against 25, 28.0-28.4 s against 31.7 s; 17 010 tets 14 against
-20 iterations at the same time; none below about 4 000 tets, where they saved no time.
+0.3-0.5 by a tail of badly centred blocks (its 1 % quantile 0.64-0.97 after the first two
+iterations) and the corrector step by 1-100 blocks out of 34 020. Correctors are tried when the
+factor has at least ``corr_fill`` nonzeros per column (a factorization then costs hundreds of
+solves): cold 64 680-tet round 16 iterations against 25, 28.0-28.4 s against 31.7 s; 17 010
+tets 14 against 20 iterations in about the same time; not on the registrations' cages of up
+to about 6 000 tets (about 220 per column), where they cost time (``docs/solver.md``,
+"Centrality correctors").
 
 The iterates stay in the interior of the cones (step to 99 % of the boundary); the method
 stops when the relative primal and dual residuals are ≤ ``tol`` and the gap, which bounds
-f(x) − f*, is ≤ ``opt_tol`` relative to the full objective f(x) (or ≤ tol/100 relative to the
-objective in d, for an f near 0). Selection
+f(x) − f*, is ≤ ``opt_tol`` relative to the full objective f(x), or ≤ ``tol`` relative to the
+objective in d and ≤ ``fgap_max`` relative to f(x). Selection
 equalities (hard handles) are eliminated; a problem with general equalities raises SolverError
 so that the caller can use clarabel.
 """
@@ -390,11 +392,14 @@ class IPMSolver:
     2.6-3.0 s; the warm relaxations, about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s
     on 2). At 17 010 tets the warm relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads
     against 3.0-3.9 s on 1.
-    ``tol``: relative primal/dual residual (objective scaled to order one, relative to the
-    warm iterate, as in the clarabel backend); ``opt_tol``: the solve stops once the gap, which
-    bounds f(x) − f*, is this small relative to |f(x)| (or, for an f near 0, tol/100 relative to
-    the objective in d). A gap relative to the objective in d alone let a cold round whose
-    objective falls 4·10⁴-fold stop 5e-5 above f* (tests: ``arap``/bsi with correctors).
+    ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
+    the warm iterate, as in the clarabel backend); ``opt_tol``: the solve also stops once the
+    gap, which bounds f(x) − f*, is this small relative to |f(x)| (warm rounds, where the
+    objective in d is far below f: on the 4 752-tet bench's rounds 2 and 3, 14 and 12
+    iterations instead of 15 and 13). ``fgap_max``: a gap ≤ ``tol`` relative to the objective
+    in d stops the solve only when it is also this small relative to |f(x)|: a cold round whose
+    objective falls 4·10⁴-fold stopped 5e-5 above f* without it (the arap/bsi test instance
+    with correctors).
     ``correctors``, ``aspire``, ``beta``, ``gain``, ``aff_quantile``, ``corr_fill``: the
     centrality correctors (at most ``correctors`` per iteration, each aiming at the step
     α + ``aspire``, band ``beta`` × σμ, kept when the step grows by ``gain`` of the aim), the
@@ -412,13 +417,13 @@ class IPMSolver:
     name = "ipm"
     THREADS_MIN = 4000  # LMI blocks
 
-    def __init__(self, tol: float = 1e-8, opt_tol: float = 1e-6, max_iter: int = 80, margin: float = 1e-7,
+    def __init__(self, tol: float = 1e-8, opt_tol: float = 1e-7, max_iter: int = 80, margin: float = 1e-7,
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
                  threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3,
                  correctors: int = 3, aspire: float = 0.3, beta: tuple = (0.1, 10.0), gain: float = 0.1,
-                 aff_quantile: float = 0.01, corr_fill: float = 200.0):
+                 aff_quantile: float = 0.01, corr_fill: float = 400.0, fgap_max: float = 1e-4):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.opt_tol, self.gap_floor = opt_tol, 1e-2 * tol
+        self.opt_tol, self.fgap_max = opt_tol, fgap_max
         self.start_shift, self.cold_turn = start_shift, cold_turn
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
         self.correctors, self.aspire, self.beta, self.gain = int(correctors), float(aspire), tuple(beta), float(gain)
@@ -554,7 +559,8 @@ class IPMSolver:
             history.append((pres, dres, rgap))
             if self.verbose:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
-            if pres <= self.tol and dres <= self.tol and (fgap <= self.opt_tol or rgap <= self.gap_floor):
+            if pres <= self.tol and dres <= self.tol and (fgap <= self.opt_tol
+                                                          or (rgap <= self.tol and fgap <= self.fgap_max)):
                 status = "solved"
                 break
             if it > 25 and pres > 1e3 * self.tol and pres > 0.5 * history[-11][0]:
@@ -668,15 +674,14 @@ class IPMSolver:
                 a_try = min(1.0, a_max + self.aspire)
                 corr = [kern.centrality_correction(lb, st, zt, a_try, lo, hi, _pairs(g.p))
                         for g, (_, lb, _), st, zt in zip(groups, scal, dSt, dYt)]
-                if Ain is not None:
+                c_in = np.zeros(0)
+                if Ain is not None:     # the linear rows: the same rule on scalars
                     v = (lam_in + a_try * sti) * (lam_in + a_try * zti)
                     c_in = np.where(v < lo, lo - v, np.where(v > hi, np.maximum(hi - v, -hi), 0.0))
-                else:
-                    c_in = ds_c_in
-                if not any(c.any() for c in corr) and not (Ain is not None and c_in.any()):
+                if not any(c.any() for c in corr) and not c_in.any():
                     break
                 ds_try = [a + b for a, b in zip(ds_c, corr)]
-                ds_try_in = ds_c_in + c_in if Ain is not None else ds_c_in
+                ds_try_in = ds_c_in + c_in if len(c_in) else ds_c_in
                 cand = direction(ds_try, ds_try_in)
                 a_new = max_alpha(cand[3], cand[4], cand[7], cand[8])
                 if a_new < a_max + self.gain * (a_try - a_max):
@@ -711,5 +716,6 @@ class IPMSolver:
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
-                                "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1], "correctors": n_corr,
+                                "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1],
+                                "correctors": n_corr,
                                 "factor": lu.spd.backend if lu is not None else None})
