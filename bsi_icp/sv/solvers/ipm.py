@@ -654,9 +654,10 @@ class IPMSolver:
                 # (from every ``stride``-th block: a quantile needs no more than 2¹⁴ samples)
                 per = []
                 for g, (_, lb, _), st, zt in zip(groups, scal, aff[3], aff[4]):
-                    stride = max(1, g.k >> 14)
-                    lb, st, zt = (np.ascontiguousarray(a[::stride]) for a in (lb, st, zt))
-                    per.append(np.minimum(kern.block_steps(lb, st, _pairs(g.p)), kern.block_steps(lb, zt, _pairs(g.p))))
+                    pick = slice(None, None, max(1, g.k >> 14))
+                    lam_s = np.ascontiguousarray(lb[pick])
+                    per.append(np.minimum(kern.block_steps(lam_s, np.ascontiguousarray(st[pick]), _pairs(g.p)),
+                                          kern.block_steps(lam_s, np.ascontiguousarray(zt[pick]), _pairs(g.p))))
                 a_aff = max(a_aff, float(np.quantile(np.concatenate(per), self.aff_quantile)))
             sigma = float(np.clip((1.0 - a_aff) ** 3, 0.0, 1.0))
             # corrector: −λ∘λ − (W⁻ᵀΔs_a)∘(WΔz_a) + σμe

@@ -220,6 +220,15 @@ def nt_scaling(S, Y, pairs):
 
 
 @njit(cache=True, inline="always")
+def _scaled_block(lam, D, i, E, p):
+    """E = diag(λ_i)^{-1/2} sym(D_i) diag(λ_i)^{-1/2}: the step-length matrix of block i
+    (diag(λ_i) + α D_i ⪰ 0 ⇔ I + α E ⪰ 0)."""
+    for a in range(p):
+        for b in range(p):
+            E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+
+
+@njit(cache=True, inline="always")
 def _min_scaled_eig(lam, D, alpha, out, chunk, p, pairs):
     k = D.shape[0]
     for ch in prange(out.shape[0]):
@@ -229,9 +238,7 @@ def _min_scaled_eig(lam, D, alpha, out, chunk, p, pairs):
         w = np.empty(p)
         a_run = alpha
         for i in range(ch * chunk, min(k, ch * chunk + chunk)):
-            for a in range(p):
-                for b in range(p):
-                    E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+            _scaled_block(lam, D, i, E, p)
             for a in range(p):
                 V[a, a] = a_run * E[a, a] + 1.0 + 1e-12
                 for b in range(a + 1, p):
@@ -562,9 +569,7 @@ def _block_steps(lam, D, out, p, pairs):
         L = np.zeros((p, p))
         w = np.empty(p)
         for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
-            for a in range(p):
-                for b in range(p):
-                    E[a, b] = 0.5 * (D[i, a, b] + D[i, b, a]) / np.sqrt(lam[i, a] * lam[i, b])
+            _scaled_block(lam, D, i, E, p)
             for a in range(p):
                 V[a, a] = E[a, a] + 1.0
                 for b in range(a + 1, p):
