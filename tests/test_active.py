@@ -125,3 +125,31 @@ def test_turned_rotations_start_the_interior_point_further_inside():
     assert s._start_shift(p, None, False) == 0.5
     res = s.solve(p, warm={"x": get_solver("clarabel").solve(p).x, "R": R @ Rz})
     assert res.info["certified"]
+
+
+def test_a_second_relaxation_starts_at_the_first_ones_iterate(monkeypatch):
+    from bsi_icp.sv.solvers.active import ActiveSetSolver
+
+    p = instance("aaap", Space("bsi", 1.2))
+    ref = get_solver("clarabel").solve(p)
+    sl = np.stack(block_slack(p, ref.x))
+    band = sl < 5e-2
+    for r in range(2):    # the seed misses the 3 tightest bounds of each kind: two relaxations
+        near = np.flatnonzero(band[r])
+        band[r, near[np.argsort(sl[r, near])[:3]]] = False
+    solver = ActiveSetSolver()
+    seen = []
+    inner = solver.inner.solve
+
+    def spy(q, warm=None):
+        res = inner(q, warm=warm)
+        seen.append((dict(warm or {}), res.info.get("state_start")))
+        return res
+
+    monkeypatch.setattr(solver.inner, "solve", spy)
+    res = solver.solve(p, warm={"m": p.m, "tight": band, "band": band})
+    assert len(seen) >= 2
+    assert seen[0][0]["keep_state"] and seen[0][1] is False
+    assert "state" in seen[1][0] and seen[1][1] is True
+    assert res.info["certified"]
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)

@@ -287,3 +287,70 @@ def test_centrality_correction_moves_the_trial_products_into_the_band(p):
     got = kern.centrality_correction(lam, st, zt, a, lo, hi, _pairs(p))
     np.testing.assert_allclose(got, ref, atol=1e-10)
     assert np.abs(got[:100]).max() == 0.0 and np.abs(got[100:]).max() > 0.0
+
+
+def _relaxation_without_tightest(p, full_x, drop):
+    """``p`` on the bounds within 5e-2 of their limit at its minimizer, less the ``drop``
+    tightest upper and lower ones (the relaxation's minimizer then violates them)."""
+    import dataclasses
+
+    from bsi_icp.sv.solvers.active import _restrict, block_slack
+
+    sl = np.stack(block_slack(p, full_x))
+    keep = sl < 5e-2
+    for r in range(2):
+        near = np.flatnonzero(keep[r])
+        keep[r, near[np.argsort(sl[r, near])[:drop]]] = False
+    return dataclasses.replace(p, upper=_restrict(p.upper, keep[0], 1.0), lower=_restrict(p.lower, keep[1], 1.0))
+
+
+def test_start_from_a_relaxations_iterate_gives_the_minimizer_in_fewer_iterations():
+    p = instance("aaap", Space("bsi", 1.2))
+    full = IPMSolver().solve(p)
+    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm={"keep_state": True})
+    state = rel.info["state"]
+    assert state is not None and set(state["blocks"]) == {"upper", "lower"}
+    assert IPMSolver().solve(p).info["state"] is None        # kept only when asked for
+    plain = IPMSolver().solve(p, warm={"x": rel.x})
+    res = IPMSolver().solve(p, warm={"x": rel.x, "state": state})
+    assert res.info["state_start"] is True and res.info["certified"]
+    assert res.objective == pytest.approx(full.objective, rel=1e-7)
+    assert res.iterations < plain.iterations
+
+
+def test_a_failing_start_from_an_iterate_is_restarted_from_x():
+    p = instance("aaap", Space("bsi", 1.2))
+    full = IPMSolver().solve(p)
+    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm={"keep_state": True})
+    state = rel.info["state"]
+    bad = dict(state, blocks={k: (i, S, -Y) for k, (i, S, Y) in state["blocks"].items()})  # duals outside the cone
+    res = IPMSolver().solve(p, warm={"x": rel.x, "state": bad})
+    assert res.info["state_start"] == "failed; restarted from x" and res.info["certified"]
+    assert res.objective == pytest.approx(full.objective, rel=1e-7)
+
+
+def test_state_start_keeps_the_held_blocks_and_centres_the_new_ones():
+    from bsi_icp.sv.solvers.ipm import _groups, _state_record, _state_start
+
+    p = instance("aaap", Space("bsi", 1.2))
+    full = IPMSolver().solve(p)
+    rel_p = _relaxation_without_tightest(p, full.x, 3)
+    rel = IPMSolver().solve(rel_p, warm={"keep_state": True})
+    x_ref, mag = full.x, 2.5
+    groups = _groups(p, x_ref, 1e-7)
+    st = rel.info["state"]
+    d, S, Y, _, _ = _state_start(st, groups, np.zeros(p.N), np.arange(p.N), x_ref, mag, None, np.zeros(0))
+    assert np.allclose(d, st["x"] - x_ref)
+    mu = st["mu"] / mag
+    for g, Sg, Yg in zip(groups, S, Y):
+        idx, Sk, Yk = st["blocks"][g.kind]
+        held = np.isin(g.idx, idx)
+        assert 0 < held.sum() < g.k
+        pos = np.searchsorted(idx, g.idx[held])
+        assert np.array_equal(Sg[held], Sk[pos]) and np.allclose(Yg[held], Yk[pos] / mag)
+        assert np.linalg.eigvalsh(Sg[~held])[:, 0].min() >= np.sqrt(mu) * (1 - 1e-9)
+        assert np.allclose(Sg[~held] @ Yg[~held], mu * np.eye(g.p), atol=1e-9 * mu)
+    # a record of these S, Y returns them
+    again = _state_record(groups, x_ref + d, S, Y, np.zeros(0), np.zeros(0), mu, mag)
+    i0, S0, _ = again["blocks"][groups[0].kind]
+    assert np.array_equal(i0, np.sort(groups[0].idx)) and np.array_equal(S0, S[0][np.argsort(groups[0].idx)])

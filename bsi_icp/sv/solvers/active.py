@@ -10,7 +10,9 @@ change the minimizer. The solver therefore
    A_j the bounds σmax(A_j) ≤ Γ_j(x) and λmin(sym R_jᵀA_j) ≥ γ_j(x) are *linear* in e, so this
    is a small LP/QP over all m blocks;
 3. measures every block at the result; the bounds that are violated (beyond ``cert_tol``,
-   relative) or come within ``near`` of their limit join S, and the loop repeats.
+   relative) or come within ``near`` of their limit join S, and the loop repeats. The next
+   relaxation starts at an interior iterate of the last one (``ipm``'s ``state_gap``), unless
+   a bound is violated by more than ``state_viol`` (relative).
 
 S holds bounds, not tets: a tet's upper LMI (6×6, σmax ≤ Γ) and its lower LMI (3×3,
 λmin(sym RᵀA) ≥ γ) join separately. With k > 1 the two rarely bind at once (σmax/σmin would
@@ -99,7 +101,8 @@ class ActiveSetSolver:
 
     def __init__(self, inner: str = "ipm", margin: float = 1e-7, near: float = 1e-3,
                  cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, seed_slack: float = 1e-2,
-                 full_frac: float = 0.5, seed_band: float = 5e-2, cold_turn: float = 0.3, **inner_options):
+                 full_frac: float = 0.5, seed_band: float = 5e-2, cold_turn: float = 0.3, state_viol: float = 0.2,
+                 **inner_options):
         from . import get_solver
 
         self.inner = get_solver(inner, **inner_options)
@@ -109,7 +112,7 @@ class ActiveSetSolver:
         self.fallbacks = 0
         self.margin, self.near, self.cert_tol = margin, near, cert_tol
         self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
-        self.seed_band, self.cold_turn = seed_band, cold_turn
+        self.seed_band, self.cold_turn, self.state_viol = seed_band, cold_turn, state_viol
         # a working set above this fraction of the blocks of one bound becomes every block of
         # both: the inner solve costs about the same (the factor is over every vertex either
         # way), and a second relaxation for the violators left out is saved
@@ -250,10 +253,17 @@ class ActiveSetSolver:
                 # all blocks, 18 iterations against 23
                 inner_warm = {"x": x0, "start_shift": 0.5} if x0 is not None else None
             else:
-                res = self._inner_solve(self._relaxation(problem, keep), inner_warm)
+                full = np.array_equal(keep, has)
+                # a relaxation that may be followed by another keeps an interior iterate, and the
+                # next one starts there with the blocks it adds (``ipm``'s ``state_gap``: 5
+                # iterations against 10 on the 64 680-tet bench round that needs two)
+                w = dict(inner_warm or {}, keep_state=not full)
+                res = self._inner_solve(self._relaxation(problem, keep), w)
                 iters += res.iterations
                 x = res.x
                 inner_warm = {"x": x}
+                if res.info.get("state") is not None:
+                    inner_warm["state"] = res.info["state"]
             solves += 1
             x_prev = x
             if np.array_equal(keep, has):
@@ -270,6 +280,12 @@ class ActiveSetSolver:
             viol = slack < -tol
             if not viol.any():
                 break  # the relaxation's own minimizer is feasible: optimal
+            if inner_warm is not None and -float(slack.min()) > self.state_viol:
+                # far outside a bound, the iterate is a worse start than the minimizer (a 144-tet
+                # test cage: 20 iterations against 13 at a relative violation of 1.4, 9 and 11
+                # against 10 near 1e-1, 7-8 against 8-10 at 1e-2 to 3e-2; the teeth
+                # registration's second relaxations start from violations of 1e-2 to 6e-2)
+                inner_warm.pop("state", None)
             add = (viol | (slack < self.near)) & ~keep
             rest = np.where(keep | add, np.inf, slack).ravel()
             extra = int(self.grow * m)

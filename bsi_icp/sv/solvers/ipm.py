@@ -67,15 +67,20 @@ class _Group:
     """The LMI blocks of one kind: C (k, p, p, nz) coefficients (``shared``: one (p, p, nz)
     tensor for all blocks), Z (k·nz, N), z0 (k, nz); each block's rows of Z are written as
     ``E_i x[cols_i]`` over its nl local unknowns ``cols (k, nl)``, E_i by the nonzeros of its
-    rows (``ecol, evals (k, nz, w)``), for the compiled kernels."""
+    rows (``ecol, evals (k, nz, w)``), for the compiled kernels. ``kind`` ("upper" or "lower")
+    and ``idx`` (k,), the blocks' tet numbers, name the blocks for a start from an earlier
+    solve's iterate (:func:`_state_start`)."""
 
-    def __init__(self, C: np.ndarray, shared: bool, Z: sp.csr_matrix, z0: np.ndarray):
+    def __init__(self, C: np.ndarray, shared: bool, Z: sp.csr_matrix, z0: np.ndarray,
+                 kind: str = "", idx: np.ndarray | None = None):
         self.C, self.shared = np.ascontiguousarray(C), shared
+        self.kind = kind
         self.p, self.nz = C.shape[-3], C.shape[-1]
         self.Z = sp.csr_matrix(Z)
         self.Z.sum_duplicates()  # canonical: sorted rows, each column once
         self.k = self.Z.shape[0] // self.nz
         self.z0 = np.ascontiguousarray(z0.reshape(self.k, self.nz), dtype=float)
+        self.idx = np.arange(self.k) if idx is None else np.asarray(idx, dtype=np.int64)
         self._local()
         self._sparse_C()
 
@@ -229,10 +234,10 @@ def _groups(problem: StepProblem, x_ref: np.ndarray, margin: float) -> list[_Gro
         scale[-1] = factor
         Z = sp.diags(np.tile(scale, k)) @ sp.csr_matrix(Z)
         if b is problem.upper:
-            out.append(_Group(sets.upper_lmi_coefficients(d), True, Z, z0 * scale))
+            out.append(_Group(sets.upper_lmi_coefficients(d), True, Z, z0 * scale, "upper", b.idx))
         else:
             C = sets.lower_lmi_coefficients(problem.rotations()[b.idx])
-            out.append(_Group(np.ascontiguousarray(C), False, Z, z0 * scale))
+            out.append(_Group(np.ascontiguousarray(C), False, Z, z0 * scale, "lower", b.idx))
     return out
 
 
@@ -377,6 +382,58 @@ def _sym(A):
     return 0.5 * (A + A.transpose(0, 2, 1))
 
 
+def _state_record(groups: list, x: np.ndarray, S: list, Y: list, s_in: np.ndarray, y_in: np.ndarray,
+                  mu: float, mag: float) -> dict:
+    """An interior iterate as ``info['state']``: x, the blocks' S and Y by kind with their tet
+    numbers (sorted), the linear rows' s and y, and μ; duals and μ in the problem's own
+    objective scale (the solve scales it by 1/``mag``)."""
+    blocks = {}
+    for g, s, y in zip(groups, S, Y):
+        order = np.argsort(g.idx, kind="stable")
+        blocks[g.kind] = (g.idx[order], s[order], y[order] * mag)
+    return {"x": x.copy(), "mu": mu * mag, "blocks": blocks, "s_in": s_in.copy(), "y_in": y_in * mag}
+
+
+def _state_start(state: dict, groups: list, d: np.ndarray, free: np.ndarray, x_ref: np.ndarray, mag: float,
+                 Ain: sp.csr_matrix | None, hin: np.ndarray):
+    """Start (d, S, Y, s_in, y_in) at the iterate ``state`` (:func:`_state_record`) of an earlier
+    solve of the same problem on fewer blocks (the previous relaxation of an active-set round).
+    The blocks it holds keep their S and Y; a new block starts at its slack M_i(d) at that
+    iterate, with eigenvalues raised to √μ, and Y_i = μ S_i⁻¹ (central); the linear rows keep
+    theirs when their number is the same. Measured on the 64 680-tet bench round that needs a
+    second relaxation (661 blocks added to 29 733): 5 iterations against 10 from the
+    relaxation's minimizer; over the 11 second relaxations of the teeth j01 → j02
+    registration, 124 iterations against 156."""
+    d = d.copy()
+    d[free] = (np.asarray(state["x"], dtype=float) - x_ref)[free]
+    mu = float(state["mu"]) / mag
+    floor = np.sqrt(mu)
+    S, Y = [], []
+    for g in groups:
+        Sg = g.M(d)
+        Yg = np.empty_like(Sg)
+        new = np.ones(g.k, dtype=bool)
+        kept = state["blocks"].get(g.kind)
+        if kept is not None and len(kept[0]):
+            idx, Sk, Yk = kept
+            pos = np.minimum(np.searchsorted(idx, g.idx), len(idx) - 1)
+            hit = idx[pos] == g.idx
+            Sg[hit], Yg[hit] = Sk[pos[hit]], Yk[pos[hit]] / mag
+            new = ~hit
+        if new.any():
+            Sn = Sg[new]
+            lmin = np.linalg.eigvalsh(Sn)[:, 0]
+            Sn = _sym(Sn + np.maximum(0.0, floor - lmin)[:, None, None] * np.eye(g.p))
+            Sg[new], Yg[new] = Sn, mu * _sym(np.linalg.inv(Sn))
+        S.append(Sg), Y.append(Yg)
+    if Ain is None:
+        return d, S, Y, np.zeros(0), np.zeros(0)
+    if state.get("s_in") is not None and len(state["s_in"]) == len(hin):
+        return d, S, Y, np.array(state["s_in"], dtype=float), np.asarray(state["y_in"], dtype=float) / mag
+    s_in = np.maximum(hin - Ain @ d, floor)
+    return d, S, Y, s_in, mu / s_in
+
+
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
@@ -412,6 +469,18 @@ class IPMSolver:
     than ``cold_turn``; see :meth:`_start_shift`; measured on the 4 752-tet bench instance:
     cold 19 iterations with 0.5 against 33 with 1e-2, warm rounds 13-15 with 1e-2 against 18
     with 0.5).
+    ``state_gap``: with ``warm['keep_state']`` the solve returns in ``info['state']`` its iterate
+    at the first iteration whose relative gap is ≤ this (None if none was); passed back as
+    ``warm['state']`` to a solve of the same problem with more blocks, the solve starts there
+    (:func:`_state_start`), and from the warm x alone if that start fails or has not converged
+    in ``state_max_iter`` iterations. The active-set
+    backend does this between the relaxations of one round. Measured with 1e-2, 1e-3 and
+    3e-4 on the 64 680-tet bench round: 5 iterations each, against 10; at 1e-5 the start was
+    too near the boundary and the solve failed. Over the teeth j01 → j02 registration's 11
+    second relaxations: 124 / 143 iterations at 1e-2 / 1e-4, against 156. From one round to
+    the next (new rotations, or a new objective and bound in registration) the same start
+    took more iterations than the floor: 25 and 32 against 14 on the 17 010-tet bench rounds
+    4 and 5, 1 027 against 568 over the teeth registration's first relaxations.
     """
 
     name = "ipm"
@@ -421,9 +490,11 @@ class IPMSolver:
                  step: float = 0.99, verbose: bool = False, dual_scale: float = 1.0, mu_min: float = 1e-2,
                  threads: int | None = None, start_shift: float | None = None, cold_turn: float = 0.3,
                  correctors: int = 3, aspire: float = 0.3, beta: tuple = (0.1, 10.0), gain: float = 0.1,
-                 aff_quantile: float = 0.01, corr_fill: float = 400.0, fgap_max: float = 1e-4):
+                 aff_quantile: float = 0.01, corr_fill: float = 400.0, fgap_max: float = 1e-4,
+                 state_gap: float = 1e-2, state_max_iter: int = 25):
         self.tol, self.max_iter, self.margin, self.step, self.verbose = tol, max_iter, margin, step, verbose
-        self.opt_tol, self.fgap_max = opt_tol, fgap_max
+        self.opt_tol, self.fgap_max, self.state_gap = opt_tol, fgap_max, state_gap
+        self.state_max_iter = state_max_iter
         self.start_shift, self.cold_turn = start_shift, cold_turn
         self.dual_scale, self.mu_min, self.threads = dual_scale, mu_min, threads
         self.correctors, self.aspire, self.beta, self.gain = int(correctors), float(aspire), tuple(beta), float(gain)
@@ -445,7 +516,15 @@ class IPMSolver:
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
             with threadpool_limits(limits={"libscipy_openblas": 1}):
-                return self._solve(problem, warm)
+                try:
+                    return self._solve(problem, warm)
+                except SolverError:
+                    if not (isinstance(warm, dict) and warm.get("state") is not None):
+                        raise
+                    # a start from an earlier iterate that fails is retried from its x alone
+                    res = self._solve(problem, {k: v for k, v in warm.items() if k != "state"})
+                    res.info["state_start"] = "failed; restarted from x"
+                    return res
         finally:
             numba.set_num_threads(before)
 
@@ -498,49 +577,62 @@ class IPMSolver:
         deg = sum(g.k * g.p for g in groups) + len(hin)
         if deg == 0:
             raise SolverError("ipm: the problem has no cone constraint; use the direct backend")
-        # ---- start: slacks at the reference point pushed into the interior, duals = identity
-        S = [g.M(d) for g in groups]
-        # blocks below a floor are shifted up to it; the floor grows with the worst violation
-        # (CVXOPT shifts every slack by 1 + the violation; a per-block shift keeps a warm start)
-        lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
-        shift = self._start_shift(problem, warm, warm_x)
-        floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
-        S = [_sym(s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p)) for s, l, g in zip(S, lmins, groups)]
-        # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
-        Y = [_sym(np.linalg.inv(s)) for s in S]   # exactly symmetric, as the updates keep it
-        s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
-        y_in = 1.0 / s_in
-        # one dual scale per group (upper LMIs, lower LMIs, linear rows), fitted by bounded least
-        # squares to the stationarity residual P d + q − Σ adj(Y): a bound variable shared by
-        # every block (the bsi scale s) sees the sum of all blocks of a group, so one scale for
-        # all groups leaves a dual residual of the order of the number of tets on it
-        cols_ = [-g.adjoint(y)[free] for g, y in zip(groups, Y)]
-        if Ain is not None:
-            cols_.append((Ain.T @ y_in)[free])
-        A_ = np.column_stack(cols_)
-        lo, hi = self.mu_min, max(1e2, 10.0 * self.mu_min)
-        if len(free):
-            cn = np.maximum(np.linalg.norm(A_, axis=0), 1e-300)   # columns scaled to unit norm
-            sol = lsq_linear(A_ / cn, -(P @ d + q)[free], bounds=(lo * cn, hi * cn), method="bvls")
-            mus = np.clip(sol.x / cn, lo, hi) * self.dual_scale
+        # ---- start: an earlier solve's iterate (the previous relaxation of the same round), or
+        # the slacks at the reference point pushed into the interior with central duals
+        state = warm.get("state") if isinstance(warm, dict) else None
+        if state is not None and len(state.get("x", ())) != N:
+            state = None
+        if state is not None:
+            d, S, Y, s_in, y_in = _state_start(state, groups, d, free, x_ref, mag, Ain, hin)
         else:
-            mus = np.full(A_.shape[1], lo * self.dual_scale)
-        Y = [m_ * y for m_, y in zip(mus, Y)]
-        if Ain is not None:
-            y_in = mus[-1] * y_in
-        if self.verbose:
-            print(f"ipm start mus {mus} floor {floor:.2e} |q| {np.abs(q[free]).max():.2e}")
+            S = [g.M(d) for g in groups]
+            # blocks below a floor are shifted up to it; the floor grows with the worst violation
+            # (CVXOPT shifts every slack by 1 + the violation; a per-block shift keeps a warm start)
+            lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
+            shift = self._start_shift(problem, warm, warm_x)
+            floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
+            S = [_sym(s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p)) for s, l, g in zip(S, lmins, groups)]
+            # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
+            Y = [_sym(np.linalg.inv(s)) for s in S]   # exactly symmetric, as the updates keep it
+            s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
+            y_in = 1.0 / s_in
+            # one dual scale per group (upper LMIs, lower LMIs, linear rows), fitted by bounded least
+            # squares to the stationarity residual P d + q − Σ adj(Y): a bound variable shared by
+            # every block (the bsi scale s) sees the sum of all blocks of a group, so one scale for
+            # all groups leaves a dual residual of the order of the number of tets on it
+            cols_ = [-g.adjoint(y)[free] for g, y in zip(groups, Y)]
+            if Ain is not None:
+                cols_.append((Ain.T @ y_in)[free])
+            A_ = np.column_stack(cols_)
+            lo, hi = self.mu_min, max(1e2, 10.0 * self.mu_min)
+            if len(free):
+                cn = np.maximum(np.linalg.norm(A_, axis=0), 1e-300)   # columns scaled to unit norm
+                sol = lsq_linear(A_ / cn, -(P @ d + q)[free], bounds=(lo * cn, hi * cn), method="bvls")
+                mus = np.clip(sol.x / cn, lo, hi) * self.dual_scale
+            else:
+                mus = np.full(A_.shape[1], lo * self.dual_scale)
+            Y = [m_ * y for m_, y in zip(mus, Y)]
+            if Ain is not None:
+                y_in = mus[-1] * y_in
+            if self.verbose:
+                print(f"ipm start mus {mus} floor {floor:.2e} |q| {np.abs(q[free]).max():.2e}")
         hscale = max(1.0, max((np.abs(g.z0).max() for g in groups), default=0.0),
                      np.abs(hin).max(initial=0.0))
         qscale = max(1.0, np.abs(q[free]).max(initial=0.0))
         reg = 1e-13 * max(1.0, np.abs(P.diagonal()).max(initial=0.0))
         status, it, history, n_corr = "max_iter", 0, [], 0
+        keep_state = isinstance(warm, dict) and bool(warm.get("keep_state"))
+        state_out = None
         lu = None
         from . import ipm_kernels as kern
 
         asm = _Assembler(P, groups, Ain, N)
         all_free = len(free) == N
-        for it in range(1, self.max_iter + 1):
+        # a start from an earlier iterate that has not converged in ``state_max_iter`` iterations
+        # is abandoned (and retried from x by :meth:`solve`): on the 64 680-tet bench round a
+        # start that kept none of the blocks' S and Y ran 37 s before it stalled
+        max_iter = self.max_iter if state is None else min(self.max_iter, self.state_max_iter)
+        for it in range(1, max_iter + 1):
             # residuals: r_x = P d + q + Gᵀy (G = −M_lin on blocks, Ain on rows), r_z = G d + s − h
             rx = P @ d + q
             for g, y in zip(groups, Y):
@@ -557,6 +649,8 @@ class IPMSolver:
             rgap = gap / max(1.0, abs(pobj))
             fgap = gap / max(abs(f_ref + pobj), 1e-300)   # relative to the full objective f(x)
             history.append((pres, dres, rgap))
+            if keep_state and state_out is None and rgap <= self.state_gap:
+                state_out = _state_record(groups, x_ref + d, S, Y, s_in, y_in, mu, mag)
             if self.verbose:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
             if pres <= self.tol and dres <= self.tol and (fgap <= self.opt_tol
@@ -718,5 +812,5 @@ class IPMSolver:
                           build_s=0.0, solve_s=t1 - t0, iterations=it,
                           info={"worst_violation": worst, "min_det": r["min_det"], "certified": certified,
                                 "warm": {"x": x.copy(), "R": lower_rotations(problem)}, "residuals": history[-1],
-                                "correctors": n_corr,
+                                "correctors": n_corr, "state": state_out, "state_start": state is not None,
                                 "factor": lu.spd.backend if lu is not None else None})
