@@ -45,6 +45,10 @@ f(x) − f*, is ≤ ``opt_tol`` relative to the full objective f(x), or ≤ ``to
 objective in d and ≤ ``fgap_max`` relative to f(x). Selection
 equalities (hard handles) are eliminated; a problem with general equalities raises SolverError
 so that the caller can use clarabel.
+
+A solve can hand an interior iterate to a later solve of the same problem with more blocks
+(``state_gap``, :func:`_state_start`): the active-set backend's second relaxation of a round
+starts there instead of at the first one's minimizer, on the cone boundary.
 """
 
 from __future__ import annotations
