@@ -477,10 +477,10 @@ class IPMSolver:
     at the first iteration whose relative gap is ≤ this (None if none was); passed back as
     ``warm['state']`` to a solve of the same problem with more blocks, the solve starts there
     (:func:`_state_start`), and from the warm x alone if that start fails or has not converged
-    in ``state_max_iter`` iterations. The active-set
-    backend does this between the relaxations of one round. Measured with 1e-2, 1e-3 and
-    3e-4 on the 64 680-tet bench round: 5 iterations each, against 10; at 1e-5 the start was
-    too near the boundary and the solve failed. Over the teeth j01 → j02 registration's 11
+    in ``state_max_iter`` iterations. The active-set backend does this between the relaxations
+    of one round. Measured with 1e-2, 1e-3 and 3e-4 on the 64 680-tet bench round: 5
+    iterations each, against 10; at 1e-5 the start was too near the boundary and the solve
+    failed. Over the teeth j01 → j02 registration's 11
     second relaxations: 124 / 143 iterations at 1e-2 / 1e-4, against 156. From one round to
     the next (new rotations, or a new objective and bound in registration) the same start
     took more iterations than the floor: 25 and 32 against 14 on the 17 010-tet bench rounds
