@@ -244,6 +244,7 @@ class ActiveSetSolver:
             # and the lower ones added as they bind, 45 iterations in 2 relaxations, against 19)
             if np.any(keep.sum(axis=1) > self.full_frac * has.sum(axis=1)):
                 keep = has.copy()
+            full = np.array_equal(keep, has)
             if not keep.any() and self._qp_ok(problem, ecols):
                 from .direct import qp_minimizer
 
@@ -253,7 +254,6 @@ class ActiveSetSolver:
                 # all blocks, 18 iterations against 23
                 inner_warm = {"x": x0, "start_shift": 0.5} if x0 is not None else None
             else:
-                full = np.array_equal(keep, has)
                 # a relaxation that may be followed by another keeps an interior iterate, and the
                 # next one starts there with the blocks it adds (``ipm``'s ``state_gap``: 5
                 # iterations against 10 on the 64 680-tet bench round that needs two)
@@ -266,7 +266,7 @@ class ActiveSetSolver:
                     inner_warm["state"] = res.info["state"]
             solves += 1
             x_prev = x
-            if np.array_equal(keep, has):
+            if full:
                 break
             scale = 1e-9 * max(1.0, abs(problem.objective(x)))
             xr = self._refit(problem, x, ecols)

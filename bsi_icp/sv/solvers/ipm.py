@@ -386,6 +386,16 @@ def _sym(A):
     return 0.5 * (A + A.transpose(0, 2, 1))
 
 
+def _lifted(M: np.ndarray, floor: float, lmin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(S, S⁻¹) for blocks ``M (k, p, p)`` with each block's eigenvalues raised by
+    max(0, floor − λmin) (``lmin``: the blocks' least eigenvalues, computed if not given); both
+    exactly symmetric, as the iteration's updates keep them."""
+    if lmin is None:
+        lmin = np.linalg.eigvalsh(M)[:, 0]
+    S = _sym(M + np.maximum(0.0, floor - lmin)[:, None, None] * np.eye(M.shape[-1]))
+    return S, _sym(np.linalg.inv(S))
+
+
 def _state_record(groups: list, x: np.ndarray, S: list, Y: list, s_in: np.ndarray, y_in: np.ndarray,
                   mu: float, mag: float) -> dict:
     """An interior iterate as ``info['state']``: x, the blocks' S and Y by kind with their tet
@@ -425,10 +435,8 @@ def _state_start(state: dict, groups: list, d: np.ndarray, free: np.ndarray, x_r
             Sg[hit], Yg[hit] = Sk[pos[hit]], Yk[pos[hit]] / mag
             new = ~hit
         if new.any():
-            Sn = Sg[new]
-            lmin = np.linalg.eigvalsh(Sn)[:, 0]
-            Sn = _sym(Sn + np.maximum(0.0, floor - lmin)[:, None, None] * np.eye(g.p))
-            Sg[new], Yg[new] = Sn, mu * _sym(np.linalg.inv(Sn))
+            Sn, Sinv = _lifted(Sg[new], floor)
+            Sg[new], Yg[new] = Sn, mu * Sinv
         S.append(Sg), Y.append(Yg)
     if Ain is None:
         return d, S, Y, np.zeros(0), np.zeros(0)
@@ -595,9 +603,9 @@ class IPMSolver:
             lmins = [np.linalg.eigvalsh(s)[:, 0] for s in S]
             shift = self._start_shift(problem, warm, warm_x)
             floor = max(shift, 0.5 * max(0.0, -min((float(l.min()) for l in lmins), default=0.0)))
-            S = [_sym(s + np.maximum(0.0, floor - l)[:, None, None] * np.eye(g.p)) for s, l, g in zip(S, lmins, groups)]
             # duals on the central path of the start, Y = μ_g S⁻¹ (S Y = μ_g I in every block of group g)
-            Y = [_sym(np.linalg.inv(s)) for s in S]   # exactly symmetric, as the updates keep it
+            lifted = [_lifted(s, floor, l) for s, l in zip(S, lmins)]
+            S, Y = [a for a, _ in lifted], [b for _, b in lifted]
             s_in = np.maximum(hin - (Ain @ d if Ain is not None else 0.0), 1e-2) if Ain is not None else np.zeros(0)
             y_in = 1.0 / s_in
             # one dual scale per group (upper LMIs, lower LMIs, linear rows), fitted by bounded least
