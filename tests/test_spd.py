@@ -80,6 +80,24 @@ def test_pardiso_refuses_another_pattern():
         f.refactor(_laplacian_3d(5, 1.0))
 
 
+@pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
+def test_pardiso_single_precision_solves_to_its_own_precision_and_reports_flops():
+    rng = np.random.default_rng(4)
+    K = _laplacian_3d(10, 0.05)
+    L = sp.tril(K, format="csc")
+    b = rng.standard_normal(K.shape[0])
+    single = pardiso.PardisoFactor(L, single=True, report_flops=True).refactor(L)
+    double = pardiso.PardisoFactor(L).refactor(L)
+    assert single.dtype == np.float32 and double.dtype == np.float64
+    y32, y64 = single.solve(b), double.solve(b)
+    assert y32.dtype == np.float64
+    rel = lambda y: np.linalg.norm(K @ y - b) / np.linalg.norm(b)   # noqa: E731
+    assert rel(y64) < 1e-13 < 1e-9 < rel(y32) < 1e-4   # float32's rounding, not float64's
+    assert rel(y32 + single.solve(b - K @ y32)) < 1e-9  # one refinement step in double
+    assert single.nnz == double.nnz                      # the same ordering
+    assert single.gflops is not None and single.gflops > 0 and double.gflops is None
+
+
 @pytest.mark.skipif(spd.analyze is None, reason="scikit-sparse (extra 'fast') not installed")
 @pytest.mark.parametrize("ordering", ["amd", "metis"])
 def test_cholmod_orderings_solve_the_same_system(ordering):

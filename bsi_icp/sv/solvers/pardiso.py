@@ -7,6 +7,7 @@ over as they are, zero-based (iparm[34] = 1), with no copy or transpose.
 
     f = PardisoFactor(L)   # L = tril(K), CSC with sorted indices and every diagonal entry:
                            # phase 11 (ordering, symbolic analysis)
+    PardisoFactor(L, single=True)   # in single precision (iparm[27] = 1; scripts/bench_factor.py)
     f.refactor(L2)         # values on that pattern: phase 22 (numerical factorization)
     y = f.solve(r)         # phase 33, r (N,) or (N, k)
 
@@ -126,7 +127,7 @@ class PardisoFactor:
     constructor; ``refactor`` factors values on that pattern (phase 22), before the first
     ``solve`` (phase 33) too."""
 
-    def __init__(self, L: sp.csc_matrix):
+    def __init__(self, L: sp.csc_matrix, single: bool = False, report_flops: bool = False):
         lib = library()
         if lib is None:
             raise ImportError(unavailable_reason())
@@ -138,9 +139,12 @@ class PardisoFactor:
         self.indices = L.indices.astype(np.int32)
         self.pt = np.zeros(64, dtype=np.int64)   # PARDISO's opaque handle
         self.iparm = _iparm()
+        self.iparm[18] = -1 if report_flops else 0   # the factorization's MFlops, in the analysis
+        self.iparm[27] = 1 if single else 0         # single precision: values, b and x are float32
+        self.dtype = np.float32 if single else np.float64
         self._data = None
         self._finalizer = weakref.finalize(self, _release, lib, self.pt, self.iparm, n)
-        self._call(11, np.ascontiguousarray(L.data, dtype=float))
+        self._call(11, np.ascontiguousarray(L.data, dtype=self.dtype))
 
     def _call(self, phase: int, data: np.ndarray, b: np.ndarray | None = None, x: np.ndarray | None = None):
         err = ctypes.c_int32(0)
@@ -159,22 +163,27 @@ class PardisoFactor:
         if (L.shape[0] != self.n or len(L.indices) != len(self.indices)
                 or not np.array_equal(L.indptr, self.indptr) or not np.array_equal(L.indices, self.indices)):
             raise ValueError("PardisoFactor.refactor: the pattern differs from the analysed one")
-        data = np.ascontiguousarray(L.data, dtype=float)
+        data = np.ascontiguousarray(L.data, dtype=self.dtype)
         self._call(22, data)
         self._data = data   # phase 33 reads the matrix again
         return self
 
     def solve(self, r: np.ndarray) -> np.ndarray:
-        """K y = r for r of shape (N,) or (N, k)."""
+        """K y = r for r of shape (N,) or (N, k), in the factor's precision; y is float64."""
         if self._data is None:
             raise RuntimeError("PardisoFactor.solve: no values factored yet (call refactor)")
-        r = np.asarray(r, dtype=float)
+        r = np.asarray(r, dtype=self.dtype)
         b = np.asfortranarray(r) if r.ndim == 2 else np.ascontiguousarray(r)
         x = np.empty_like(b)
         self._call(33, self._data, b, x)
-        return x
+        return x.astype(np.float64, copy=False)
 
     @property
     def nnz(self) -> int:
         """Nonzeros of L (PARDISO's iparm[17] after the analysis)."""
         return int(self.iparm[17])
+
+    @property
+    def gflops(self) -> float | None:
+        """Floating-point operations of one factorization, 10⁹ (made with ``report_flops``)."""
+        return float(self.iparm[18]) / 1e3 if self.iparm[18] > 0 else None
