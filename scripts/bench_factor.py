@@ -33,7 +33,8 @@ from bsi_icp.sv.solvers.ipm import _Assembler, _groups
 
 
 def newton_matrix(size: int) -> tuple[int, sp.csc_matrix]:
-    """The bench's cold round and the lower triangle of its reduced Newton matrix (CSC)."""
+    """The number of blocks of the bench's cold round and the lower triangle of its reduced
+    Newton matrix (CSC), the pattern the interior point factors at every iteration."""
     mesh, tmpl = instance(size)
     x0 = tmpl.initial_x(mesh.V)
     p = tmpl.round(closest_rotation(tmpl.base.blocks(x0)))
