@@ -85,15 +85,22 @@ def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndar
     return E @ np.linalg.inv(D)
 
 
+def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Normal reversals ``(f,)`` bool: the deformed normal n1 of a triangle against its rest
+    normal n0, flipped when n0·n1 ≤ 0 (the flip count of :func:`triangle_distortion`, without
+    its Jacobians and singular values)."""
+    n0 = np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]])
+    n1 = np.cross(V1[F[:, 1]] - V1[F[:, 0]], V1[F[:, 2]] - V1[F[:, 0]])
+    return np.sum(n0 * n1, axis=1) <= 0
+
+
 def triangle_distortion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, scale: float | None = None) -> dict:
     """Per-triangle distortions as :func:`tet_distortion` in 2D; flipped = normal reversal
-    relative to the rest normal (dot product ≤ 0)."""
+    relative to the rest normal (dot product ≤ 0, :func:`triangle_flips`)."""
     A = triangle_jacobians(V0, V1, F)
     sig = singular_values(A)
     smax, smin = sig[:, 0], sig[:, 1]
-    n0 = np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]])
-    n1 = np.cross(V1[F[:, 1]] - V1[F[:, 0]], V1[F[:, 2]] - V1[F[:, 0]])
-    flipped = np.sum(n0 * n1, axis=1) <= 0
+    flipped = triangle_flips(V0, V1, F)
     s = 1.0 if scale is None else scale
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(smin > 0, 1.0 / np.maximum(smin, 1e-300), np.inf)

@@ -81,3 +81,41 @@ def test_polar_shapes_and_rotations():
     # a reflection gets det +1 and S = R^T A has one negative eigenvalue
     Rf, Sf = polar(np.diag([1.0, 2.0, -3.0]))
     assert np.isclose(np.linalg.det(Rf), 1.0)
+
+
+def test_compiled_3x3_closest_rotation_is_the_svd_one_on_every_kind_of_block():
+    """closest_rotation's compiled 3×3 path (AᵀA's eigenvectors and cross products) against
+    polar's LAPACK SVD: generic, reflected, near-identity and equal-σ blocks, rank 2, and the
+    rank ≤ 1 blocks it hands back to the SVD; leading batch axes are kept."""
+    from bsi_icp.sv import polar as polar_mod
+
+    rng = np.random.default_rng(7)
+
+    def with_sigma(s_fn, k):
+        U, s, Vt = np.linalg.svd(rng.standard_normal((k, 3, 3)))
+        return (U * s_fn(s)[:, None, :]) @ Vt
+
+    def rank(r):
+        def f(s):
+            s[:, r:] = 0.0
+            return s
+        return f
+
+    def equal12(s):
+        s[:, 1] = s[:, 0] * (1 + 1e-12)
+        return s
+
+    A = rng.standard_normal((300, 3, 3))
+    A[:100][np.linalg.det(A[:100]) > 0] *= -1.0
+    blocks = np.concatenate([A, np.eye(3) + 1e-9 * rng.standard_normal((50, 3, 3)), with_sigma(equal12, 50),
+                             with_sigma(rank(2), 50), with_sigma(rank(1), 20), np.zeros((5, 3, 3))])
+    R = closest_rotation(blocks.reshape(-1, 5, 3, 3))
+    assert R.shape == (len(blocks) // 5, 5, 3, 3)
+    R = R.reshape(-1, 3, 3)
+    np.testing.assert_allclose(R, polar(blocks)[0], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-13)
+    # the compiled path declines exactly the blocks near rank 1, and solves the rest itself
+    out, ok = np.empty_like(blocks), np.empty(len(blocks), dtype=bool)
+    polar_mod._closest3(np.ascontiguousarray(blocks), out, ok)
+    assert ok[:-25].all() and not ok[-25:].any()
+    np.testing.assert_allclose(out[ok], R[ok], atol=0.0)

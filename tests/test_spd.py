@@ -81,6 +81,25 @@ def test_pardiso_refuses_another_pattern():
 
 
 @pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
+def test_pardiso_orders_small_matrices_by_amd_and_large_ones_by_metis(monkeypatch):
+    rng = np.random.default_rng(5)
+    K = _laplacian_3d(9, 0.1)   # 729 unknowns
+    b = rng.standard_normal(K.shape[0])
+    monkeypatch.setattr(SPDFactor, "PARDISO_METIS_MIN", 1000)
+    small = SPDFactor(K, backend="pardiso")
+    monkeypatch.setattr(SPDFactor, "PARDISO_METIS_MIN", 500)
+    large = SPDFactor(K, backend="pardiso")
+    chosen = SPDFactor(K, backend="pardiso", ordering="amd")
+    assert (small.ordering, large.ordering, chosen.ordering) == ("amd", "metis", "amd")
+    assert (small._chol.iparm[1], large._chol.iparm[1]) == (0, 3)
+    assert small.nnz != large.nnz       # two orderings, two factors
+    for f in (small, large, chosen):
+        assert np.abs(K @ f.solve(b) - b).max() < 1e-9
+    with pytest.raises(ValueError, match="ordering"):
+        pardiso.PardisoFactor(sp.tril(K, format="csc"), ordering="nested")
+
+
+@pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
 def test_pardiso_single_precision_solves_to_its_own_precision_and_reports_flops():
     rng = np.random.default_rng(4)
     K = _laplacian_3d(10, 0.05)

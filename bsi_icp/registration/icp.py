@@ -94,8 +94,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
         fit_value = fit.value(state.U.ravel())
         entry = _iteration_entry(n, cfg, state, cage, fit_value, stats, t2 - t0, res)
         if surface_faces is not None and rest_surface is not None:
-            tri = metrics.triangle_distortion(rest_surface, W @ state.U, surface_faces)
-            entry["surface_flipped"] = int(tri["flipped"].sum())
+            entry["surface_flipped"] = int(metrics.triangle_flips(rest_surface, W @ state.U, surface_faces).sum())
         state.history.append(entry)
         if progress is not None:
             progress(entry)

@@ -95,7 +95,8 @@ def _iparm() -> np.ndarray:
     """PARDISO's 64 integer parameters (all given, iparm[0] = 1)."""
     ip = np.zeros(64, dtype=np.int32)
     ip[0] = 1     # every value below is supplied
-    ip[1] = 3     # METIS nested dissection, its OpenMP version (17k: analysis 0.17 s against 0.23 s)
+    ip[1] = 3     # METIS nested dissection, its OpenMP version (17k: analysis 0.17 s against 0.23 s
+                  # for the serial one); PardisoFactor's ``ordering`` may pick AMD (0) instead
     ip[7] = 0     # no iterative refinement (the interior point solves to its own tolerance)
     ip[9] = 13    # pivot perturbation 1e-13 (not used for mtype 2)
     ip[17] = -1   # report the factor's nonzeros in iparm[17]
@@ -127,7 +128,10 @@ class PardisoFactor:
     constructor; ``refactor`` factors values on that pattern (phase 22), before the first
     ``solve`` (phase 33) too."""
 
-    def __init__(self, L: sp.csc_matrix, single: bool = False, report_flops: bool = False):
+    ORDERINGS = {"metis": 3, "amd": 0}   # iparm[1]: METIS in its OpenMP version, or AMD
+
+    def __init__(self, L: sp.csc_matrix, single: bool = False, report_flops: bool = False,
+                 ordering: str = "metis"):
         lib = library()
         if lib is None:
             raise ImportError(unavailable_reason())
@@ -138,7 +142,11 @@ class PardisoFactor:
         self.indptr = L.indptr.astype(np.int32)
         self.indices = L.indices.astype(np.int32)
         self.pt = np.zeros(64, dtype=np.int64)   # PARDISO's opaque handle
+        if ordering not in self.ORDERINGS:
+            raise ValueError(f"PardisoFactor: ordering {ordering!r}: choose one of {', '.join(self.ORDERINGS)}")
         self.iparm = _iparm()
+        self.iparm[1] = self.ORDERINGS[ordering]
+        self.ordering = ordering
         self.iparm[18] = -1 if report_flops else 0   # the factorization's MFlops, in the analysis
         self.iparm[27] = 1 if single else 0         # single precision: values, b and x are float32
         self.dtype = np.float32 if single else np.float64

@@ -101,14 +101,20 @@ class SPDFactor:
     """Cholesky K = LLᵀ (PARDISO or CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
 
     ``backend``: "pardiso", "cholmod", "superlu" or None (:func:`default_backend`).
-    ``ordering``: CHOLMOD's
-    fill-reducing ordering; None takes METIS (nested dissection) from ``METIS_MIN`` unknowns up
+    ``ordering``: the fill-reducing ordering ("metis" or "amd"; CHOLMOD takes its other names
+    too). None takes, with PARDISO, METIS from ``PARDISO_METIS_MIN`` unknowns up and AMD below:
+    on the human registration's Newton matrices (2 911 unknowns, an irregular cage) AMD's L has
+    0.79 M nonzeros against 0.97 M, its analysis takes 34 ms against 40 ms and a
+    refactorization 11-16 ms against 16 ms; on the bench's regular cages the two tie at 3 382 and
+    5 569 unknowns and METIS wins at 10 801 (80 against 88 ms, `/tmp/w12/ordsizes.py`). With
+    CHOLMOD, None takes METIS (nested dissection) from ``METIS_MIN`` unknowns up
     and AMD below. Measured on the interior point's reduced matrices (one refactorization, 2
     cores): 17 010 tets (N = 10 800) L 5.0 M nonzeros and 0.15 s with METIS against 5.5 M and
     0.21 s with AMD; 64 680 tets (N = 37 800) 32 M and 0.95 s against 45.5 M and 1.7 s; METIS's
     analysis costs 0.15 s and 0.63 s there, once per pattern. At 756 tets both take 4 ms."""
 
     METIS_MIN = 2000
+    PARDISO_METIS_MIN = 5000
 
     def __init__(self, K: sp.spmatrix, backend: str | None = None, ordering: str | None = None,
                  lower: bool = False):
@@ -122,8 +128,11 @@ class SPDFactor:
         if self.backend == "pardiso":
             from .pardiso import PardisoFactor
 
-            self.ordering = "metis"
-            self._chol = PardisoFactor(self._lower(K))   # the analysis; refactor below factors
+            if ordering is None:
+                ordering = "metis" if K.shape[0] >= self.PARDISO_METIS_MIN else "amd"
+            self.ordering = ordering
+            # the analysis; refactor below factors
+            self._chol = PardisoFactor(self._lower(K), ordering=ordering)
         if self.backend == "cholmod":
             if ordering is None:
                 ordering = "metis" if K.shape[0] >= self.METIS_MIN else "amd"
