@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from bsi_icp import metrics  # noqa: E402
 from bsi_icp.config_io import load_config  # noqa: E402
-from bsi_icp.deform import DeformConfig, deform, load_mesh, write_outputs  # noqa: E402
+from bsi_icp.deform import DeformConfig, deform, write_outputs  # noqa: E402
 from bsi_icp.errors import InfeasibleError, SolverError  # noqa: E402
 from bsi_icp.sv.solvers import get_solver  # noqa: E402
 

@@ -116,6 +116,7 @@ def test_bcd_per_tet_gamma_is_a_variable(setup):
     # the energy is not strictly convex in γ_j, so compare the bound they imply, σmax/σmin ≤ 2
     sb = np.linalg.svd(prob.blocks(b.x), compute_uv=False)
     assert np.all(sb[:, 0] <= 2.0 * sb[:, -1] * (1 + 1e-5))
+    assert np.all(sb[:, -1] >= gb - 1e-6) and np.all(sb[:, 0] <= 2.0 * gb + 1e-6)
 
 
 def _svec(M):

@@ -551,7 +551,7 @@ def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="fold
 
     ns = (1, 2, 3, 4, 6, 8, 12, 16)
     typer.echo("\n### Karcher mean vs the Riemannian mean (8 random sets, k in 3..20, ball of diameter 0.95π)\n")
-    dists, energies, limits = [], [], []
+    dists = []
     for _ in range(8):
         k = int(rng.integers(3, 21))
         R = _ball(rng, k, 0.95 * np.pi / 2)
@@ -559,9 +559,7 @@ def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="fold
         M = riemannian_karcher_mean(R, w)
         res = [karcher_mean(R, w, n, solver=solver) for n in ns]
         dists.append([float(angle(r.mean, M)) for r in res])
-        energies.append([r.energy for r in res])
-        limits.append(float(2 * (w / w.sum()) @ angle(M[None], R) ** 2))
-    D, E = np.array(dists), np.array(energies)
+    D = np.array(dists)
     typer.echo("| n | " + " | ".join(map(str, ns)) + " |")
     typer.echo("|---|" + "---|" * len(ns))
     typer.echo("| median dist (rad) | " + " | ".join(f"{v:.1e}" for v in np.median(D, 0)) + " |")
