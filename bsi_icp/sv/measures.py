@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .solvers.kernels import eigh3
+from .solvers.kernels import eigh3, gram_eigh3
 
 
 @njit(cache=True)
@@ -30,11 +30,7 @@ def _measure(A, R, both, lo, svmax, svmin, lmin, det):
     a = np.empty((3, 3))
     g = np.empty((3, 3))
     for t in range(len(both)):      # σ² = eig(AᵀA), once per block with any bound
-        M = A[both[t]]
-        for r in range(3):   # AᵀA, upper triangle
-            for c in range(r, 3):
-                g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
-        eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+        gram_eigh3(A[both[t]], lam, Q, a)
         svmax[t] = np.sqrt(max(lam[2], 0.0))
         svmin[t] = np.sqrt(max(lam[0], 0.0))
     for i in range(len(lo)):        # λmin(sym RᵀA) and det on the lower blocks

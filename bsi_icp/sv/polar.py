@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .solvers.kernels import eigh3
+from .solvers.kernels import gram_eigh3
 
 
 def polar(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -63,41 +63,32 @@ def _closest3(A, R, ok):
     lam = np.empty(3)
     Q = np.empty((3, 3))
     a = np.empty((3, 3))
-    g = np.empty((3, 3))
-    u1 = np.empty(3)
-    u2 = np.empty(3)
+    U = np.empty((3, 3))   # columns u1, u2, u1×u2
+    V = np.empty((3, 3))   # columns v1, v2, v1×v2
     for t in range(A.shape[0]):
         M = A[t]
-        for r in range(3):   # AᵀA, upper triangle
-            for c in range(r, 3):
-                g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
-        eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
-        s1 = np.sqrt(max(lam[2], 0.0))
-        s2 = np.sqrt(max(lam[1], 0.0))
-        if not s2 > 1e-6 * s1:
+        gram_eigh3(M, lam, Q, a)
+        if not np.sqrt(max(lam[1], 0.0)) > 1e-6 * np.sqrt(max(lam[2], 0.0)):
             ok[t] = False
             continue
         for r in range(3):
-            u1[r] = M[r, 0] * Q[0, 2] + M[r, 1] * Q[1, 2] + M[r, 2] * Q[2, 2]
-            u2[r] = M[r, 0] * Q[0, 1] + M[r, 1] * Q[1, 1] + M[r, 2] * Q[2, 1]
-        n1 = np.sqrt(u1[0] * u1[0] + u1[1] * u1[1] + u1[2] * u1[2])
+            V[r, 0], V[r, 1] = Q[r, 2], Q[r, 1]
+        for j in range(2):
+            for r in range(3):
+                U[r, j] = M[r, 0] * V[0, j] + M[r, 1] * V[1, j] + M[r, 2] * V[2, j]
+        d = U[0, 0] * U[0, 1] + U[1, 0] * U[1, 1] + U[2, 0] * U[2, 1]
+        n1 = U[0, 0] * U[0, 0] + U[1, 0] * U[1, 0] + U[2, 0] * U[2, 0]
+        for r in range(3):   # u2 orthogonalized against u1, then both normalized
+            U[r, 1] -= d / n1 * U[r, 0]
+        for j in range(2):
+            n = np.sqrt(U[0, j] * U[0, j] + U[1, j] * U[1, j] + U[2, j] * U[2, j])
+            for r in range(3):
+                U[r, j] /= n
+        for F in (U, V):     # third columns: the cross products, so both frames are right-handed
+            F[0, 2] = F[1, 0] * F[2, 1] - F[2, 0] * F[1, 1]
+            F[1, 2] = F[2, 0] * F[0, 1] - F[0, 0] * F[2, 1]
+            F[2, 2] = F[0, 0] * F[1, 1] - F[1, 0] * F[0, 1]
         for r in range(3):
-            u1[r] /= n1
-        d = u1[0] * u2[0] + u1[1] * u2[1] + u1[2] * u2[2]
-        for r in range(3):
-            u2[r] -= d * u1[r]
-        n2 = np.sqrt(u2[0] * u2[0] + u2[1] * u2[1] + u2[2] * u2[2])
-        for r in range(3):
-            u2[r] /= n2
-        u3x = u1[1] * u2[2] - u1[2] * u2[1]
-        u3y = u1[2] * u2[0] - u1[0] * u2[2]
-        u3z = u1[0] * u2[1] - u1[1] * u2[0]
-        v3x = Q[1, 2] * Q[2, 1] - Q[2, 2] * Q[1, 1]
-        v3y = Q[2, 2] * Q[0, 1] - Q[0, 2] * Q[2, 1]
-        v3z = Q[0, 2] * Q[1, 1] - Q[1, 2] * Q[0, 1]
-        for r in range(3):
-            u3 = u3x if r == 0 else (u3y if r == 1 else u3z)
             for c in range(3):
-                v3 = v3x if c == 0 else (v3y if c == 1 else v3z)
-                R[t, r, c] = u1[r] * Q[c, 2] + u2[r] * Q[c, 1] + u3 * v3
+                R[t, r, c] = U[r, 0] * V[c, 0] + U[r, 1] * V[c, 1] + U[r, 2] * V[c, 2]
         ok[t] = True

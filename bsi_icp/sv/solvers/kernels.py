@@ -102,6 +102,16 @@ def clamp_top(s_desc, t, w):
 
 
 @njit(cache=True, fastmath=False)
+def gram_eigh3(M, lam, Q, a):
+    """:func:`eigh3` of MᵀM for a 3×3 ``M``: σ² ascending in ``lam``, the right singular
+    vectors as the columns of ``Q`` (``a`` is scratch for the upper triangle and eigh3)."""
+    for r in range(3):   # MᵀM, upper triangle
+        for c in range(r, 3):
+            a[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
+    eigh3(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2], lam, Q, a)
+
+
+@njit(cache=True, fastmath=False)
 def _project_upper(p, t, w, out, lam, Q, sd, m3):
     """Project (A = p[0:9], t) onto {σmax(A) ≤ t}; writes A' into out[0:9], returns t'."""
     fro = 0.0
