@@ -56,6 +56,8 @@ BAD = {
     "garbage.ply": ("hello\n", InputError, "cannot read as PLY"),
     "empty.off": ("OFF\n0 0 0\n", MeshError, "empty mesh"),
     "empty.obj": ("# nothing\n", MeshError, "empty mesh"),
+    "empty.ply": ("ply\nformat ascii 1.0\nelement vertex 0\nelement face 0\n"
+                  "property list uchar int vertex_indices\nend_header\n", MeshError, "empty mesh"),
     "nan.off": ("OFF\n3 1 0\n0 0 0\nnan 1 0\n0 0 1\n3 0 1 2\n", MeshError, "NaN or infinite"),
     "inf.obj": ("v 0 0 0\nv inf 0 0\nv 0 1 0\nf 1 2 3\n", MeshError, "vertex 1"),
     "past.off": ("OFF\n3 1 0\n0 0 0\n1 1 0\n0 0 1\n3 0 1 5\n", MeshError, "indexes past the vertex list"),

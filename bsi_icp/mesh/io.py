@@ -75,8 +75,27 @@ def _read_meshio(path: Path, fmt: str):
             warnings.simplefilter("ignore")
             return reader_map[fmt](str(path))
     except Exception as e:  # meshio raises many types for malformed files
+        if fmt == "ply" and _ply_vertex_count(path) == 0:
+            # meshio's PLY reader fails on an empty element with a numpy message
+            raise MeshError(f"{path}: empty mesh (its header declares 0 vertices)") from None
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise InputError(f"{path}: cannot read as {fmt.upper()}: {msg}") from None
+
+
+def _ply_vertex_count(path: Path) -> int | None:
+    """The vertex count a PLY header declares (``element vertex N``), None without one."""
+    try:
+        with open(path, "rb") as f:
+            for _ in range(200):   # a header is a few lines; stop at its end
+                line = f.readline()
+                if not line or line.strip() == b"end_header":
+                    return None
+                parts = line.split()
+                if len(parts) == 3 and parts[:2] == [b"element", b"vertex"] and parts[2].isdigit():
+                    return int(parts[2])
+    except OSError:
+        return None
+    return None
 
 
 def _triangles(cells) -> np.ndarray:
