@@ -1,10 +1,14 @@
 """Atomic file writes: write to a temporary file in the same folder, then rename over the target.
 
-A crash leaves either the old file or the new one, never a half-written file.
+A crash leaves either the old file or the new one, never a half-written file. The commands check
+their output folder (:func:`output_dir`) or file (:func:`output_file`) before they start, so that
+a folder that cannot be written is reported at once, not after a registration's work is done;
+a folder that fails later (a full disk) is an :class:`~bsi_icp.errors.OutputError` too.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
@@ -14,19 +18,70 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .errors import OutputError
+
+# errors of the file system, not of the program: reported as one line (exit code 2)
+# (while a file is written: errors that can only come from where it is written)
+_FS_ERRORS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
+
+
+def _output_error(path, exc: OSError, option: str) -> OutputError:
+    why = exc.strerror or str(exc)
+    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+    return OutputError(f"{path}: cannot write here: {why}{where}; choose another {option}")
+
+
+def _writable_dir(folder: Path, shown: Path, option: str) -> None:
+    for up in (folder, *folder.parents):   # the nearest existing ancestor must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise OutputError(f"{shown}: cannot write here: {up} is a file, not a folder; "
+                                  f"choose another {option}")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise _output_error(shown, exc, option) from None
+
+
+def output_dir(path: str | os.PathLike, option: str = "-o/--out") -> Path:
+    """Create the folder ``path`` (and its parents) and check that a file can be written in it;
+    an :class:`OutputError` naming ``option`` otherwise."""
+    path = Path(path)
+    _writable_dir(path, path, option)
+    return path
+
+
+def output_file(path: str | os.PathLike, option: str = "-o/--out") -> Path:
+    """Check that the file ``path`` can be written: not a folder, its folder as :func:`output_dir`."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder, expected a file name; choose another {option}")
+    _writable_dir(path.parent, path, option)
+    return path
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None):
-    """Yield a temporary path next to ``path``; rename it onto ``path`` if the block succeeds."""
+    """Yield a temporary path next to ``path``; rename it onto ``path`` if the block succeeds.
+    A file-system error (no such folder, permission, full disk) is an :class:`OutputError`."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise _output_error(path, exc, "output folder") from None
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno in _FS_ERRORS:
+            raise _output_error(path, exc, "output folder") from None
         raise
 
 

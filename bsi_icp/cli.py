@@ -23,10 +23,12 @@ def deform(config: Path = typer.Argument(..., help="deformation config (YAML)"),
            solver: Optional[str] = typer.Option(None, help="backend: admm, clarabel, cvxpy[:SOLVER]"),
            quiet: bool = typer.Option(False, "-q", "--quiet")):
     """Handle-based volumetric deformation of a tet mesh (paper Figures 1, 2)."""
+    from .atomic import output_dir
     from .config_io import load_config
     from .deform import DeformConfig, deform as run, write_outputs
 
     cfg = load_config(config, DeformConfig, {"solver": solver})
+    output_dir(out)
 
     def progress(entry):
         if quiet:

@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from . import metrics
-from .atomic import write_json, write_tetmesh, write_yaml
+from .atomic import output_dir, write_json, write_tetmesh, write_yaml
 from .errors import ConfigError, InputError, MeshError
 from .mesh import generate
 from .sv import problem as pb
@@ -289,7 +289,7 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
 
 def write_outputs(out: Path, result: dict, cfg: DeformConfig) -> None:
     """rest.vtu, deformed.vtu (per-tet σ, distortions, flipped), metrics/history/config files."""
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out)
     mesh = result["mesh"]
     write_tetmesh(out / "rest.vtu", mesh.V, mesh.T)
     per = result["per_tet"]

@@ -15,6 +15,10 @@ class ConfigError(BsiIcpError):
     """A configuration field has a wrong name, type or value."""
 
 
+class OutputError(BsiIcpError):
+    """An output folder or file cannot be created or written (checked before the work starts)."""
+
+
 class MeshError(BsiIcpError):
     """A mesh is empty, degenerate, of the wrong kind or inconsistent."""
 

@@ -72,3 +72,31 @@ def test_unknown_config_field_names_file_line_field(good, tmp_path, capsys):
 def test_bad_option_value_exits_2_with_one_line(opt, good, tmp_path, capsys):
     code, err = run(["register", str(good), str(good), *opt, "-o", str(tmp_path / "out"), "-q"], capsys)
     assert code == 2 and len(err) == 1 and err[0].startswith("error:") and opt[0].lstrip("-").replace("-", "_") in err[0]
+
+
+@pytest.mark.parametrize("command", [["register", "{good}", "{good}"], ["demo"],
+                                     ["deform", "{root}/configs/paper/fig2_a_arap.yaml"],
+                                     ["rotations", "figures"]])
+def test_unwritable_output_folder_is_refused_before_the_work(command, good, tmp_path, capsys, monkeypatch):
+    """A result that could not be written would be lost: the folder is checked first."""
+    from pathlib import Path
+
+    import bsi_icp.deform as deform
+    import bsi_icp.registration.api as api
+    import bsi_icp.registration.demo as demo
+    import bsi_icp.rotations as rotations
+
+    def never(*a, **k):
+        raise AssertionError("the work started before the output folder was checked")
+
+    monkeypatch.setattr(api, "register", never)
+    monkeypatch.setattr(demo, "run_demo", never)
+    monkeypatch.setattr(deform, "deform", never)
+    monkeypatch.setattr(rotations, "karcher_mean", never)
+    (tmp_path / "file").write_text("x")
+    root = Path(__file__).resolve().parents[1]
+    args = [a.format(good=good, root=root) for a in command]
+    code, err = run([*args, "-o", str(tmp_path / "file" / "out"), "-q"] if command[0] != "rotations"
+                    else [*args, "-o", str(tmp_path / "file" / "out")], capsys)
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith("error:") and "file is a file, not a folder" in err[0] and "-o/--out" in err[0]

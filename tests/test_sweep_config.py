@@ -168,3 +168,19 @@ def test_cli_exits_2_before_any_run(ds):
     assert p.stderr.strip().splitlines()[-1].startswith(f"error: {path}:{line_of(text, 'delta:')}: methods[1].grid.delta[1]")
     assert "Traceback" not in p.stderr
     assert not (ds / "out").exists()      # nothing was started or created
+
+
+@pytest.mark.parametrize("args", [["sweep", "{cfg}", "-o", "{bad}/out"], ["results", "{db}", "--csv", "{bad}/r.csv"],
+                                  ["report", "{db}", "-o", "{bad}/r.html"]])
+def test_cli_unwritable_output_exits_2_before_any_work(ds, args):
+    """An output under a file is refused in one line before the sweep, export or report starts."""
+    path = write(ds, GOOD.format(pairs="all"))
+    (ds / "file").write_text("x")
+    argv = [a.format(cfg=path, bad=ds / "file", db=ds / "none.sqlite") for a in args]
+    p = subprocess.run([sys.executable, "-m", "bsi_icp.commands.sweep", *argv], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()
+    assert len(last) == 1 and "Traceback" not in p.stderr
+    assert last[0].startswith("error: ") and "file is a file, not a folder" in last[0], last[0]
+    assert not (ds / "out").exists()

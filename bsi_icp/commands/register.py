@@ -28,6 +28,7 @@ def register_cmd(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ):
     """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
+    from ..atomic import output_dir
     from ..config_io import load_config
     from ..registration.api import register
     from ..registration.config import RegistrationConfig
@@ -40,6 +41,7 @@ def register_cmd(
         cfg = load_config(config, RegistrationConfig, overrides)
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
         cfg = {k: v for k, v in overrides.items() if v is not None}
+    output_dir(out)   # before the work: a folder that cannot be written would lose the result
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet)
     res.save(out)
     typer.echo(summary_line(res))
@@ -60,8 +62,10 @@ def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="out
              solver: Optional[str] = typer.Option(None, help="backend for bsi-ICP"),
              quiet: bool = typer.Option(False, "-q", "--quiet")):
     """Generate a pair (a shape and a bent, scaled, noisy copy), register it with both methods."""
+    from ..atomic import output_dir
     from ..registration.demo import run_demo
 
+    output_dir(out)
     run_demo(out, seed=seed, solver=solver, progress=not quiet, echo=typer.echo)
 
 

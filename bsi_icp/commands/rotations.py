@@ -31,6 +31,7 @@ import numpy as np
 import typer
 from scipy.spatial.transform import Rotation
 
+from ..atomic import output_dir, output_file
 from ..errors import InputError
 from ..sv.polar import closest_rotation
 
@@ -402,6 +403,7 @@ def grid(out: Path = typer.Option(Path("rotations_grid.png"), "-o", "--out", hel
     C = default_corners() if corners is None else read_rotations(corners).R
     if len(C) != 4:
         raise InputError(f"{corners}: {len(C)} rotations, need exactly 4 corners")
+    output_file(out)
     ours, alexa = grid_means(C, size, segments, solver)
     err = border_errors(C, ours, alexa)
     draw_grid(out, ours, alexa, err, segments)
@@ -527,7 +529,7 @@ def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="fold
 
     from ..rotations import angle, geodesic, karcher_mean, slerp
 
-    out.mkdir(parents=True, exist_ok=True)
+    output_dir(out)
     rng = np.random.default_rng(seed)
 
     typer.echo("### Geodesics vs SLERP (max over the t_i, 5 random pairs per angle)\n")

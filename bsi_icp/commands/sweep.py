@@ -55,9 +55,13 @@ def results_cmd(
     status: Optional[str] = typer.Option(None, "--status", help="only runs with this status: ok, error, timeout"),
 ):
     """List the runs of a sweep; export them as CSV or Parquet (one column per parameter, metric, stage)."""
+    from bsi_icp.atomic import output_file
     from bsi_icp.sweep import export
     from bsi_icp.sweep.store import open_store
 
+    for path, option in ((csv, "--csv"), (parquet, "--parquet")):
+        if path is not None:
+            output_file(path, option)
     with open_store(db) as store:
         rows = store.rows("WHERE status = ?", (status,)) if status else store.rows()
     if csv:
@@ -83,8 +87,10 @@ def report_cmd(
     """Comparison report of a sweep: Figure 6 plots, per-run table, distributions, renders, timings."""
     import time
 
+    from bsi_icp.atomic import output_file
     from bsi_icp.report.build import write_report
 
+    output_file(out)
     t0 = time.perf_counter()
     methods = [m.strip() for m in compare.split(",") if m.strip()] if compare else None
     path = write_report(db, out, fmt=fmt, pair=pair, compare=methods, render_pairs=render, max_renders=max_renders,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path, write_json, write_tetmesh, write_yaml
+from ..atomic import atomic_path, output_dir, write_json, write_tetmesh, write_yaml
 
 
 @dataclass
@@ -45,8 +45,7 @@ class RegistrationResult:
         correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
         from ..mesh.io import save_surface
 
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = output_dir(out)
         suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
         if suffix in (".xyz", ".vtu", ".vtk"):
             suffix = ".ply"

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Optional
 
 from bsi_icp import __version__
+from bsi_icp.atomic import output_dir
 from bsi_icp.errors import ConfigError, InputError
 from bsi_icp.sweep.config import SweepConfig
 from bsi_icp.sweep.plan import RunSpec, plan
@@ -203,7 +204,7 @@ def run_sweep(cfg: SweepConfig, workers: int = 1, scheduler: Optional[str] = Non
 
     out = Path(output) if output else cfg.output_dir
     runs = plan(cfg)  # before touching anything: config problems surface first
-    out.mkdir(parents=True, exist_ok=True)
+    output_dir(out, "--output (or the config's output_dir)")
     lock = SweepLock(out / "sweep.lock")
     store = Store(store_path(out))
     executor = None
