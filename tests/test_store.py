@@ -93,3 +93,31 @@ def test_exports(tmp_path):
     assert t[0]["metrics.fit_rms"] == 0.1 and t[1]["metrics.fit_rms"] is None
     assert t[0]["metrics.isometric_max"] == math.inf
     assert set(flatten(rows[0])) <= set(t[0])
+
+
+def test_a_file_that_is_not_a_database_is_an_input_error(tmp_path):
+    bad = tmp_path / "sweep.sqlite"
+    bad.write_text("not a database\n")
+    for opener in (open_store, Store):     # reading (results, report) and the sweep's writer
+        with pytest.raises(InputError, match=r"sweep.sqlite: not a bsi-icp results store \(SQLite: file is not a"):
+            opener(tmp_path) if opener is open_store else opener(bad)
+    assert bad.read_text() == "not a database\n"
+
+
+def test_another_sqlite_database_is_refused_and_left_as_it_was(tmp_path):
+    import sqlite3
+
+    other = tmp_path / "other.sqlite"
+    with sqlite3.connect(other) as c:
+        c.execute("CREATE TABLE x (a)")
+    before = other.read_bytes()
+    with pytest.raises(InputError, match="without its runs table"):
+        open_store(other)
+    assert other.read_bytes() == before      # no table created, journal mode unchanged
+
+
+def test_a_sweep_store_opens_for_reading(tmp_path):
+    with Store(tmp_path / "sweep.sqlite") as s:
+        s.record(row("k1", fit_rms=0.01))
+    with open_store(tmp_path) as s:
+        assert [r["run_key"] for r in s.rows()] == ["k1"]

@@ -81,17 +81,38 @@ def _loads(s: Optional[str]):
 class Store:
     """The SQLite results store of one sweep. Use as a context manager or call :meth:`close`."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, create: bool = True):
+        """Open the store at ``path``; ``create``: make it (or its tables) if absent, as the sweep
+        does; otherwise (reading: results, report) a file without the ``runs`` table is refused
+        and nothing is written to it. A file that is not an SQLite database, or not a store, is
+        an :class:`~bsi_icp.errors.InputError`."""
+        from bsi_icp.errors import InputError
+
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if create:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=FULL")
-        with self.transaction():
-            for stmt in _SCHEMA.strip().split(";"):
-                if stmt.strip():
-                    self.db.execute(stmt)
-            self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+        try:
+            if not create:
+                tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+                if not {"runs", "meta"} <= tables:
+                    raise InputError(f"{self.path}: not a bsi-icp results store (an SQLite database without its "
+                                     "runs table); give the sweep's sweep.sqlite or its output folder")
+                return
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")
+            with self.transaction():
+                for stmt in _SCHEMA.strip().split(";"):
+                    if stmt.strip():
+                        self.db.execute(stmt)
+                self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+        except sqlite3.DatabaseError as exc:
+            self.db.close()
+            raise InputError(f"{self.path}: not a bsi-icp results store (SQLite: {exc}); move the file away "
+                             "or give another store") from None
+        except InputError:
+            self.db.close()
+            raise
 
     def transaction(self):
         return _Transaction(self.db)
@@ -181,7 +202,7 @@ def open_store(db_or_folder: str | Path) -> Store:
         p = store_path(p)
     if not p.is_file():
         raise InputError(f"{p}: no results store here; give the sweep's .sqlite file or its output folder")
-    return Store(p)
+    return Store(p, create=False)
 
 
 def flatten(row: dict) -> dict:
