@@ -20,8 +20,8 @@ import yaml
 
 from .errors import OutputError
 
-# errors of the file system, not of the program: reported as one line (exit code 2)
-# (while a file is written: errors that can only come from where it is written)
+# errors raised while a file is written that come from where it is written, not from the
+# program: reported as one line (exit code 2)
 _FS_ERRORS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
 
 
