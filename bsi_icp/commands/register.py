@@ -42,10 +42,16 @@ def register_cmd(
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
         cfg = {k: v for k, v in overrides.items() if v is not None}
     output_dir(out)   # before the work: a folder that cannot be written would lose the result
-    res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet)
+    # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
+    res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
     res.save(out)
     typer.echo(summary_line(res))
     typer.echo(f"outputs in {out}")
+    stopped = res.metrics.get("interrupted_at")
+    if stopped is not None:
+        typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "
+                   f"of {res.config['iterations']}", err=True)
+        raise typer.Exit(130)
 
 
 def summary_line(res) -> str:

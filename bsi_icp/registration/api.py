@@ -79,12 +79,16 @@ def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
 
 
 def register(source, target, config=None, ground_truth=None, seed: int | None = None,
-             progress: bool | Callable[[dict], None] = False) -> RegistrationResult:
+             progress: bool | Callable[[dict], None] = False, keep_on_interrupt: bool = False) -> RegistrationResult:
     """Register ``source`` onto ``target`` (paths, Surfaces or (V, F) tuples).
 
     ``ground_truth``: None, ``'same-connectivity'`` (vertex i ↔ vertex i) or a path to a
     surface with the source's connectivity in the target's frame. Returns a
     :class:`RegistrationResult` whose metrics are measured on the output (design.md §5).
+    ``keep_on_interrupt``: a Ctrl-C during the ICP loop, after its first iteration, returns the
+    result of the last completed iteration, measured and certified like a finished one, with
+    ``metrics['interrupted_at']`` the iteration it stopped (the CLI writes it, then exits 130);
+    otherwise the KeyboardInterrupt propagates.
     """
     from ..mesh import embedding, hks as hks_mod
     from . import align as align_mod, correspondences as corr_mod
@@ -138,7 +142,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
 
     bar = _progress(progress, cfg)
-    state = run_icp(cage, W, match, cfg, progress=bar, surface_faces=S.F, rest_surface=SV)
+    state = run_icp(cage, W, match, cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
+                    keep_on_interrupt=keep_on_interrupt)
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]
@@ -160,6 +165,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["k_final"] = float(state.k) if cfg.method == "bsi" else None
     summary["lambda_r_final"] = float(state.lambda_r) if cfg.method == "baseline" else None
     summary["iterations"] = len(state.history)
+    summary["interrupted_at"] = state.interrupted
     summary["cage_tets"] = int(cage.m)
     summary["cage_kind"] = cage_kind
     summary["certificate"] = state.certificate

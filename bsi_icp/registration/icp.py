@@ -43,6 +43,7 @@ class ICPState:
     timings: dict = field(default_factory=lambda: {"matching": 0.0, "solve": 0.0})
     last_match: object = None
     certificate: dict = field(default_factory=dict)
+    interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
 
 
 def schedule(cfg: RegistrationConfig, n: int) -> float:
@@ -56,53 +57,73 @@ def schedule(cfg: RegistrationConfig, n: int) -> float:
 
 def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
             cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
-            surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None) -> ICPState:
+            surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None,
+            keep_on_interrupt: bool = False) -> ICPState:
     """Run the ICP loop of ``cfg.method`` on the cage.
 
     ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
     returns the normalized fitting quadratic of the current correspondences.
+    ``keep_on_interrupt``: a KeyboardInterrupt after at least one completed iteration ends the
+    loop and returns the state of the last completed iteration (certified like any other), with
+    ``interrupted`` set to the iteration it stopped; otherwise it propagates.
     """
     state = ICPState(U=cage.V.copy())
     solver = get_solver(cfg.solver) if cfg.method == "bsi" else get_solver("direct")
     prev_fit, warm = None, None
     for n in range(cfg.iterations):
-        t0 = time.perf_counter()
-        surf = W @ state.U
-        fit, stats, raw = match(surf, n)
-        state.last_match = raw
-        t1 = time.perf_counter()
-        extra = fit * cfg.lambda_fit
-        if cfg.method == "bsi":
-            state.k = schedule(cfg, n)
-            tmpl = pb.build(cage, "aaap", Space("bsi", state.k), extra=extra,
-                            weights={"aaap": cfg.lambda_smooth})
-            x0 = tmpl.initial_x(state.U)
-        else:
-            state.lambda_r = schedule(cfg, n)
-            tmpl = pb.build(cage, "arap", Space("none"), extra=extra,
-                            weights={"aaap": cfg.lambda_smooth, "arap": state.lambda_r})
-            x0 = tmpl.initial_x(state.U)
-        res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0, warm=warm)
-        warm = res.solver_state  # duals carry over: the cones change little between iterations
-        t2 = time.perf_counter()
-        state.U = tmpl.U(res.x)
-        if "s" in tmpl.layout.names:
-            state.scale = float(res.x[tmpl.layout.names["s"]][0])
-        state.certificate = res.problem.residuals(res.x) if cfg.method == "bsi" else {}
-        state.timings["matching"] += t1 - t0
-        state.timings["solve"] += t2 - t1
-        fit_value = fit.value(state.U.ravel())
-        entry = _iteration_entry(n, cfg, state, cage, fit_value, stats, t2 - t0, res)
-        if surface_faces is not None and rest_surface is not None:
-            entry["surface_flipped"] = int(metrics.triangle_flips(rest_surface, W @ state.U, surface_faces).sum())
-        state.history.append(entry)
-        if progress is not None:
-            progress(entry)
-        at_end_of_schedule = (state.k >= cfg.k_max) if cfg.method == "bsi" else (state.lambda_r <= cfg.lambda_r_min)
-        if prev_fit is not None and at_end_of_schedule and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300):
+        try:
+            done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress,
+                                              surface_faces, rest_surface)
+        except KeyboardInterrupt:
+            if not (keep_on_interrupt and state.history):
+                raise
+            state.interrupted = n
             break
-        prev_fit = fit_value
+        if done:
+            break
     return state
+
+
+def _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress, surface_faces, rest_surface):
+    """One matching + deformation step; ``state`` is changed only once the step is complete.
+    Returns (converged, the fit value, the solver's warm state)."""
+    t0 = time.perf_counter()
+    surf = W @ state.U
+    fit, stats, raw = match(surf, n)
+    t1 = time.perf_counter()
+    extra = fit * cfg.lambda_fit
+    k, lam = state.k, state.lambda_r
+    if cfg.method == "bsi":
+        k = schedule(cfg, n)
+        tmpl = pb.build(cage, "aaap", Space("bsi", k), extra=extra, weights={"aaap": cfg.lambda_smooth})
+    else:
+        lam = schedule(cfg, n)
+        tmpl = pb.build(cage, "arap", Space("none"), extra=extra,
+                        weights={"aaap": cfg.lambda_smooth, "arap": lam})
+    x0 = tmpl.initial_x(state.U)
+    res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0, warm=warm)
+    t2 = time.perf_counter()
+    # the step's results, then the state in one go (an interrupt before it keeps the last one)
+    new = ICPState(U=tmpl.U(res.x), scale=state.scale, k=k, lambda_r=lam)
+    if "s" in tmpl.layout.names:
+        new.scale = float(res.x[tmpl.layout.names["s"]][0])
+    certificate = res.problem.residuals(res.x) if cfg.method == "bsi" else {}
+    fit_value = fit.value(new.U.ravel())
+    entry = _iteration_entry(n, cfg, new, cage, fit_value, stats, t2 - t0, res)
+    if surface_faces is not None and rest_surface is not None:
+        entry["surface_flipped"] = int(metrics.triangle_flips(rest_surface, W @ new.U, surface_faces).sum())
+    state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
+    state.certificate, state.last_match = certificate, raw
+    state.timings["matching"] += t1 - t0
+    state.timings["solve"] += t2 - t1
+    state.history.append(entry)
+    if progress is not None:
+        progress(entry)
+    at_end_of_schedule = (state.k >= cfg.k_max) if cfg.method == "bsi" else (state.lambda_r <= cfg.lambda_r_min)
+    converged = (prev_fit is not None and at_end_of_schedule
+                 and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300))
+    # duals carry over: the cones change little between iterations
+    return converged, fit_value, res.solver_state
 
 
 def _iteration_entry(n, cfg, state, cage, fit_value, stats, seconds, res) -> dict:
