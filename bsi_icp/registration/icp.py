@@ -77,7 +77,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
         except KeyboardInterrupt:
             if not (keep_on_interrupt and state.history):
                 raise
-            state.interrupted = n
+            state.interrupted = len(state.history)   # the first iteration not completed
             break
         if done:
             break
