@@ -40,12 +40,17 @@ def deform(config: Path = typer.Argument(..., help="deformation config (YAML)"),
             typer.echo(f"  round {entry['round']:2d} objective={entry['objective']:.8g} "
                        f"max|dA|={entry['max_change']:.3g} {entry['seconds']:.2f}s")
 
-    result = run(cfg, base=config.parent, progress=progress)
+    # Ctrl-C keeps the map reached so far: it is written, then the exit code is 130
+    result = run(cfg, base=config.parent, progress=progress, keep_on_interrupt=True)
     write_outputs(out, result, cfg)
     m = result["metrics"]
     typer.echo(f"{cfg.energy}/{m['space']} k={cfg.k:g}: conformal max {m['conformal_max']:.4g}, "
                f"isometric max {m['isometric_max']:.4g}, sigma in [{m['sigma_min']:.4g}, {m['sigma_max']:.4g}], "
                f"flipped {m['flipped']}, {m['rounds']} rounds, {m['seconds']:.1f}s -> {out}")
+    if m.get("interrupted"):
+        what = "outer iterations" if cfg.energy == "eqc" else "rounds"
+        typer.echo(f"interrupted: the outputs are the map after {m['rounds']} completed {what}", err=True)
+        raise typer.Exit(130)
 
 
 def _optional(module: str):

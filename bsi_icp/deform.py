@@ -225,10 +225,14 @@ def handle_targets(V: np.ndarray, handles: list[Handle]) -> tuple[np.ndarray, np
 
 
 # ---------------------------------------------------------------------------------- run
-def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=None) -> dict:
+def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=None,
+           keep_on_interrupt: bool = False) -> dict:
     """Run one deformation; returns a dict with mesh, U, per-tet metrics, summary, history.
 
     ``solver`` (an object with ``solve(problem, warm=None)``) overrides ``cfg.solver``.
+    ``keep_on_interrupt``: a Ctrl-C after the first accepted round (eqc: the first outer
+    iteration) returns the map reached so far, measured like a finished one, with
+    ``metrics['interrupted']`` True (the CLI writes it and exits 130); otherwise it propagates.
     """
     t0 = time.perf_counter()
     mesh = load_mesh(cfg.mesh, base)
@@ -245,8 +249,9 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
             return float(np.max(metrics.tet_distortion(mesh.jacobians(U))["conformal"]))
 
         U, outer, last = eqc(at_k, mesh.V, solver, conformal, k0=cfg.eqc_k0, max_outer=cfg.eqc_max_outer,
-                             bisect=cfg.eqc_bisect, rel_tol=cfg.eqc_rel_tol,
-                             max_rounds=cfg.max_rounds, eps=cfg.eps, callback=progress)
+                             bisect=cfg.eqc_bisect, rel_tol=cfg.eqc_rel_tol, max_rounds=cfg.max_rounds,
+                             eps=cfg.eps, callback=progress, keep_on_interrupt=keep_on_interrupt)
+        interrupted = last is not None and last.interrupted
         history = [{"eqc": h} for h in outer]
         final_problem, x = (last.problem, last.x) if last is not None else (None, None)
         scale = None
@@ -254,7 +259,8 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
         space = Space(cfg.space, cfg.k, min_scale=cfg.min_scale)
         tmpl = pb.build(mesh, cfg.energy, space, handles, weights=weights)
         res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), solver, max_rounds=cfg.max_rounds,
-                         eps=cfg.eps, callback=progress)
+                         eps=cfg.eps, callback=progress, keep_on_interrupt=keep_on_interrupt)
+        interrupted = res.interrupted
         history = res.history
         U = tmpl.U(res.x)
         final_problem, x = res.problem, res.x
@@ -270,6 +276,7 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
     summary["conformal_spread"] = float(np.percentile(per["conformal"], 95) - np.percentile(per["conformal"], 5)) \
         if not per["flipped"].any() else float("inf")
     summary["rounds"] = len(history)
+    summary["interrupted"] = bool(interrupted)
     summary["seconds"] = time.perf_counter() - t0
     if cfg.energy == "eqc":  # rounds = outer τ-iterations; k = the bound of the last accepted one
         summary["eqc_outer"] = len(history)

@@ -39,6 +39,9 @@ class Alg2Result:
     converged: bool = False
     phase1_rounds: int = 0
     solver_state: object = None
+    # a Ctrl-C ended the run (``keep_on_interrupt``): x is the last accepted round's (from eqc:
+    # the loop was stopped after this, its best map)
+    interrupted: bool = False
 
     @property
     def objective(self) -> float:
@@ -48,7 +51,7 @@ class Alg2Result:
 def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver, *,
                max_rounds: int = 20, eps: float = 1e-4, ftol: float = 1e-9,
                callback: Callable[[dict], None] | None = None, warm=None,
-               phase1: bool = True) -> Alg2Result:
+               phase1: bool = True, keep_on_interrupt: bool = False) -> Alg2Result:
     """Run Algorithm 2 from ``x0``.
 
     ``make_round(R)`` returns the StepProblem for rotations ``R (m, d, d)``; ``solver`` has
@@ -57,6 +60,8 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
     decreases by less than ``ftol`` relative, or after ``max_rounds``. A round whose
     objective is larger than the previous one beyond solver tolerance is rejected and ends
     the run (this never happens with an exact backend; it guards approximate ones).
+    ``keep_on_interrupt``: a KeyboardInterrupt after the first accepted round ends the run with
+    the last accepted round's x (``interrupted`` set); otherwise, or before it, it propagates.
     """
     x = np.asarray(x0, dtype=float).copy()
     probe = make_round(None)
@@ -64,42 +69,59 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
     R = closest_rotation(A)
     history, prev_obj, converged, n_phase1 = [], None, False, 0
     state = warm
+    interrupted = False
     for rnd in range(max_rounds):
-        prob = make_round(R)
-        t0 = time.perf_counter()
         try:
-            # the first round is solved relative to the start x (a reference point for the shifted
-            # forms of the exact backends), later ones from the previous round's solver state
-            res: StepResult = solver.solve(prob, warm=state if state is not None else {"x": x})
-        except InfeasibleError:
-            if rnd > 0 or not phase1:
+            step = _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1)
+        except KeyboardInterrupt:
+            if not (keep_on_interrupt and any(h["accepted"] for h in history)):
                 raise
-            x, n_phase1 = phase_one(prob, x, solver, make_round)
-            A = prob.blocks(x)
-            R = closest_rotation(A)
-            prob = make_round(R)
-            res = solver.solve(prob, warm=None)
-        state = res.info.get("warm")
-        obj = res.objective
-        A_new = prob.blocks(res.x)
-        change = float(np.max(np.linalg.norm(A_new - A, axis=(1, 2)))) if len(A) else 0.0
-        tol = 1e-7 * max(1.0, abs(prev_obj)) if prev_obj is not None else 0.0
-        if prev_obj is not None and obj > prev_obj + tol:
-            history.append(_entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=False))
+            interrupted = True
             break
-        x, A = res.x, A_new
-        entry = _entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=True)
+        entry, res, A_new, n1 = step
+        n_phase1 += n1
+        state = res.info.get("warm")
         history.append(entry)
+        if not entry["accepted"]:
+            break
+        obj = res.objective
+        x, A = res.x, A_new
         if callback is not None:
             callback(entry)
         small_gain = prev_obj is not None and prev_obj - obj <= ftol * max(1.0, abs(prev_obj))
         prev_obj = obj
         R = closest_rotation(A)
-        if change <= eps or small_gain:
+        if entry["max_change"] <= eps or small_gain:
             converged = True
             break
     final = make_round(R)
-    return Alg2Result(x, final, history, converged, n_phase1, state)
+    return Alg2Result(x, final, history, converged, n_phase1, state, interrupted)
+
+
+def _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1):
+    """One round of Algorithm 2 from rotations R; changes nothing outside. Returns (history
+    entry, solver result, its blocks, phase-I rounds)."""
+    n_phase1 = 0
+    prob = make_round(R)
+    t0 = time.perf_counter()
+    try:
+        # the first round is solved relative to the start x (a reference point for the shifted
+        # forms of the exact backends), later ones from the previous round's solver state
+        res: StepResult = solver.solve(prob, warm=state if state is not None else {"x": x})
+    except InfeasibleError:
+        if rnd > 0 or not phase1:
+            raise
+        x, n_phase1 = phase_one(prob, x, solver, make_round)
+        A = prob.blocks(x)
+        R = closest_rotation(A)
+        prob = make_round(R)
+        res = solver.solve(prob, warm=None)
+    obj = res.objective
+    A_new = prob.blocks(res.x)
+    change = float(np.max(np.linalg.norm(A_new - A, axis=(1, 2)))) if len(A) else 0.0
+    tol = 1e-7 * max(1.0, abs(prev_obj)) if prev_obj is not None else 0.0
+    accepted = not (prev_obj is not None and obj > prev_obj + tol)
+    return _entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=accepted), res, A_new, n_phase1
 
 
 def _entry(rnd, obj, change, res, seconds, accepted) -> dict:
@@ -169,7 +191,8 @@ def _violation(problem: StepProblem, x: np.ndarray) -> float:
 def eqc(build_at_k: Callable[[float], object], U0: np.ndarray, solver,
         conformal: Callable[[np.ndarray], float], *, k0: float = 50.0, max_outer: int = 30,
         rel_tol: float = 1e-3, bisect: bool = True, max_rounds: int = 20, eps: float = 1e-4,
-        callback: Callable[[dict], None] | None = None) -> tuple[np.ndarray, list, Alg2Result]:
+        callback: Callable[[dict], None] | None = None,
+        keep_on_interrupt: bool = False) -> tuple[np.ndarray, list, Alg2Result]:
     """Extremal quasiconformal map by the τ-feasibility loop of eq. (15).
 
     ``build_at_k(k)`` returns a problem template for the eqc space at bound k with
@@ -186,40 +209,47 @@ def eqc(build_at_k: Callable[[float], object], U0: np.ndarray, solver,
     hi − lo ≤ ``rel_tol``·hi. Every step halves the bracket at least (a feasible end has
     measured < k). ``lo`` is where Algorithm 2, a local method, found no map, not a proof.
     Returns (U of the best map, history of {outer, k, tau, measured, feasible, lo, hi, rounds},
-    its Algorithm 2 result).
+    its Algorithm 2 result). ``keep_on_interrupt``: a KeyboardInterrupt after the first outer
+    iteration ends the loop with the best map of the completed ones, and that result's
+    ``interrupted`` is set; otherwise, or before it, it propagates.
     """
     k = float(k0)
     U = np.asarray(U0, dtype=float)
     hist, last = [], None
     lo, hi = 1.0, np.inf
-    for outer in range(max_outer):
-        tmpl = build_at_k(k)
-        res = algorithm2(tmpl.round, tmpl.initial_x(U), solver, max_rounds=max_rounds, eps=eps)
-        tau = float(res.x[res.problem.names["tau"]][0])
-        Uk = tmpl.U(res.x)
-        measured = conformal(Uk)
-        feasible = tau <= 0
-        improved = feasible and measured < hi * (1 - rel_tol)
-        if not feasible and np.isfinite(hi):
-            lo = max(lo, k)
-        if measured < hi and (feasible or np.isfinite(hi)) or last is None:
-            # keep the map of least measured distortion (an end with τ > 0 may still beat hi)
-            U, last = Uk, res
-            if feasible or np.isfinite(hi):
-                hi = min(hi, measured)
-        hist.append({"outer": outer, "k": k, "tau": tau, "measured": measured, "feasible": feasible,
-                     "lo": lo, "hi": float(hi), "rounds": len(res.history)})
-        if callback is not None:
-            callback(hist[-1])
-        if not np.isfinite(hi):
-            k = max(measured, k) if not feasible else measured
-            continue
-        if not bisect:  # the paper's rule
-            if not improved:
-                break
-            k = hi
-        else:
-            if hi - lo <= rel_tol * hi:
-                break
-            k = 0.5 * (lo + hi)
+    try:
+        for outer in range(max_outer):
+            tmpl = build_at_k(k)
+            res = algorithm2(tmpl.round, tmpl.initial_x(U), solver, max_rounds=max_rounds, eps=eps)
+            tau = float(res.x[res.problem.names["tau"]][0])
+            Uk = tmpl.U(res.x)
+            measured = conformal(Uk)
+            feasible = tau <= 0
+            improved = feasible and measured < hi * (1 - rel_tol)
+            if not feasible and np.isfinite(hi):
+                lo = max(lo, k)
+            if measured < hi and (feasible or np.isfinite(hi)) or last is None:
+                # keep the map of least measured distortion (an end with τ > 0 may still beat hi)
+                U, last = Uk, res
+                if feasible or np.isfinite(hi):
+                    hi = min(hi, measured)
+            hist.append({"outer": outer, "k": k, "tau": tau, "measured": measured, "feasible": feasible,
+                         "lo": lo, "hi": float(hi), "rounds": len(res.history)})
+            if callback is not None:
+                callback(hist[-1])
+            if not np.isfinite(hi):
+                k = max(measured, k) if not feasible else measured
+                continue
+            if not bisect:  # the paper's rule
+                if not improved:
+                    break
+                k = hi
+            else:
+                if hi - lo <= rel_tol * hi:
+                    break
+                k = 0.5 * (lo + hi)
+    except KeyboardInterrupt:
+        if not (keep_on_interrupt and last is not None):
+            raise
+        last.interrupted = True
     return U, hist, last
