@@ -238,32 +238,19 @@ def test_small_bar_eqc_below_bcd_and_lscm(tmp_path):
 
 
 # ---------------------------------------------------------------------- Ctrl-C
-def _interrupt_round(monkeypatch, at_call: int):
-    """Algorithm 2's ``at_call``-th round (0-based, counted over the whole run) raises KeyboardInterrupt."""
-    import bsi_icp.sv.algorithm as alg
-
-    real, calls = alg._round, []
-
-    def step(*a, **k):
-        calls.append(1)
-        if len(calls) == at_call + 1:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(alg, "_round", step)
-
-
 BAR = "mesh: {generator: bar, cells: [10, 2, 2]}\n" + HANDLES + "solver: clarabel\n"
 
 
 @pytest.mark.parametrize("kind, body, completed", [
     ("rounds", "energy: arap\nspace: bcd\nk: 2\neps: 1.0e-6\nmax_rounds: {n}\n", 2),
     ("outer iterations", "energy: eqc\nmax_rounds: 3\neps: 1.0e-3\neqc_max_outer: {n}\n", 1)])
-def test_ctrl_c_writes_the_map_reached_and_exits_130(kind, body, completed, tmp_path, monkeypatch, capsys):
+def test_ctrl_c_writes_the_map_reached_and_exits_130(kind, body, completed, tmp_path, interrupt_call, capsys):
+    import bsi_icp.sv.algorithm as alg
+
     ref_cfg = write_config(tmp_path, BAR + body.format(n=completed), "ref.yaml")
     assert run_cli(["deform", ref_cfg, "-o", tmp_path / "ref", "-q"]) in (0, None)
     # interrupt the first round after `completed` rounds (eqc: after that many outer iterations)
-    _interrupt_round(monkeypatch, completed if kind == "rounds" else _eqc_rounds(tmp_path / "ref"))
+    interrupt_call(alg, "_round", completed if kind == "rounds" else _eqc_rounds(tmp_path / "ref"))
     cfg = write_config(tmp_path, BAR + body.format(n=20), "cfg.yaml")
     capsys.readouterr()
     assert run_cli(["deform", cfg, "-o", tmp_path / "out", "-q"]) == 130

@@ -102,30 +102,16 @@ def test_auto_cage_is_interior_for_a_watertight_source_and_enclosing_for_an_open
     assert kind == "enclosing"
 
 
-def _interrupt_at(monkeypatch, call: int):
-    """Make the ICP loop's ``call``-th deformation step (0-based) raise KeyboardInterrupt."""
-    import bsi_icp.registration.icp as icp
-
-    real, calls = icp.algorithm2, []
-
-    def step(*a, **k):
-        calls.append(1)
-        if len(calls) == call + 1:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(icp, "algorithm2", step)
-
-
-def test_ctrl_c_writes_the_last_completed_iteration_and_exits_130(pair, tmp_path, monkeypatch, capsys):
+def test_ctrl_c_writes_the_last_completed_iteration_and_exits_130(pair, tmp_path, interrupt_call, capsys):
     import yaml
 
+    import bsi_icp.registration.icp as icp
     from bsi_icp.cli import main
 
     cfg = dict(FAST, method="bsi")
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
     ref = register(*pair, dict(cfg, iterations=2), ground_truth="same-connectivity")   # 2 iterations, uninterrupted
-    _interrupt_at(monkeypatch, 2)
+    interrupt_call(icp, "algorithm2", 2)   # the third deformation step
     with pytest.raises(SystemExit) as exc:
         main(["register", str(pair[0]), str(pair[1]), "--config", str(tmp_path / "c.yaml"),
               "-o", str(tmp_path / "out"), "-q"])
@@ -140,10 +126,12 @@ def test_ctrl_c_writes_the_last_completed_iteration_and_exits_130(pair, tmp_path
     assert m["flipped"] == 0 and m["scaled_isometric_max"] <= m["k_final"] * (1 + 1e-6) and m["k_final"] == pytest.approx(1.2)
 
 
-def test_ctrl_c_propagates_without_keep_or_before_the_first_iteration(pair, monkeypatch):
-    _interrupt_at(monkeypatch, 1)
+def test_ctrl_c_propagates_without_keep_or_before_the_first_iteration(pair, interrupt_call):
+    import bsi_icp.registration.icp as icp
+
+    interrupt_call(icp, "algorithm2", 1)
     with pytest.raises(KeyboardInterrupt):
         register(*pair, dict(FAST, method="bsi"))
-    _interrupt_at(monkeypatch, 0)
+    interrupt_call(icp, "algorithm2", 0)
     with pytest.raises(KeyboardInterrupt):
         register(*pair, dict(FAST, method="bsi"), keep_on_interrupt=True)
