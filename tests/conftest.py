@@ -5,11 +5,11 @@ import pytest
 
 @pytest.fixture
 def interrupt_call(monkeypatch):
-    """``interrupt_call(module, name, n)``: the ``n``-th call (0-based) of ``module.name`` raises
-    KeyboardInterrupt, as a Ctrl-C there would; the other calls go through."""
+    """``interrupt_call(owner, name, n)``: the ``n``-th call (0-based) of ``owner.name`` (a module
+    or an object) raises KeyboardInterrupt, as a Ctrl-C there would; the other calls go through."""
 
-    def patch(module, name: str, n: int):
-        real, calls = getattr(module, name), []
+    def patch(owner, name: str, n: int):
+        real, calls = getattr(owner, name), []
 
         def step(*a, **k):
             calls.append(1)
@@ -17,6 +17,6 @@ def interrupt_call(monkeypatch):
                 raise KeyboardInterrupt
             return real(*a, **k)
 
-        monkeypatch.setattr(module, name, step)
+        monkeypatch.setattr(owner, name, step)
 
     return patch

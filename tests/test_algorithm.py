@@ -103,28 +103,23 @@ def test_eqc_lowers_max_conformal_distortion_and_ends_below_bcd():
     assert conformal(U) <= conformal(tmpl.U(res.x)) * (1 + 1e-3)
 
 
-class _StopAt:
-    """A solver that raises KeyboardInterrupt on its ``at``-th solve (0-based)."""
-
-    def __init__(self, inner, at):
-        self.inner, self.at, self.calls = inner, at, 0
-
-    def solve(self, problem, warm=None):
-        self.calls += 1
-        if self.calls == self.at + 1:
-            raise KeyboardInterrupt
-        return self.inner.solve(problem, warm=warm)
-
-
-def test_interrupt_keeps_the_last_accepted_round_only_when_asked():
+def test_interrupt_keeps_the_last_accepted_round_only_when_asked(interrupt_call):
     mesh, handles = twisted_bar(angle=80)
     tmpl = pb.build(mesh, "arap", Space("none"), handles)
     x0 = tmpl.initial_x(mesh.V)
     full = algorithm2(tmpl.round, x0, get_solver("direct"), max_rounds=3, eps=0.0, ftol=-np.inf)
-    kept = algorithm2(tmpl.round, x0, _StopAt(get_solver("direct"), 3), max_rounds=15, eps=0.0, ftol=-np.inf,
-                      keep_on_interrupt=True)
+
+    def stopping(at):   # a solver whose ``at``-th solve (0-based) is interrupted
+        solver = get_solver("direct")
+        interrupt_call(solver, "solve", at)
+        return solver
+
+    try:
+        kept = algorithm2(tmpl.round, x0, stopping(3), max_rounds=15, eps=0.0, ftol=-np.inf, keep_on_interrupt=True)
+    except KeyboardInterrupt:   # an escaping interrupt would stop the whole test session
+        pytest.fail("algorithm2 let the interrupt through although a round had been accepted")
     assert kept.interrupted and not full.interrupted and len(kept.history) == 3
     assert np.array_equal(kept.x, full.x)
     for at, keep in ((3, False), (0, True)):   # not asked, or nothing accepted yet: it propagates
         with pytest.raises(KeyboardInterrupt):
-            algorithm2(tmpl.round, x0, _StopAt(get_solver("direct"), at), max_rounds=15, keep_on_interrupt=keep)
+            algorithm2(tmpl.round, x0, stopping(at), max_rounds=15, keep_on_interrupt=keep)
