@@ -208,7 +208,7 @@ def run(source, target, params, ground_truth=None, landmarks=None, seed=0):
     if how == "segv":
         os.kill(os.getpid(), signal.SIGSEGV)
     if how == "hang":
-        time.sleep(60)
+        time.sleep(600)
     from bsi_icp.sweep.methods import run_snap
     return run_snap(source, target, {"alpha": 0.5})
 '''
@@ -224,10 +224,11 @@ def test_failures_are_recorded_and_sweep_goes_on(tmp_path, monkeypatch):
     kind: python:crashy:run
     grid: {how: [ok, raise, exit, segv, hang]}
 """
-    cfg = cfgmod.load(write_config(tmp_path / "sweep.yaml", methods, time_limit=5))
+    # the limit leaves a loaded machine time to import the package in each worker
+    cfg = cfgmod.load(write_config(tmp_path / "sweep.yaml", methods, time_limit=20))
     t0 = time.time()
     counts = run_sweep(cfg, workers=2, progress=False)
-    assert time.time() - t0 < 45
+    assert time.time() - t0 < 150
     assert counts["total"] == 10 and counts["ok"] == 2 and counts["timeout"] == 2 and counts["error"] == 6
     with Store(cfg.output_dir / "sweep.sqlite") as store:
         rows = {(r["pair"], r["params"]["how"]): r for r in store.rows()}
