@@ -26,7 +26,7 @@ from .sv.algorithm import algorithm2, eqc
 from .sv.energies import ENERGIES
 from .sv.solvers import get_solver
 from .sv.spaces import SPACES, Space
-from .sv.tetmesh import TetMesh
+from .mesh.tetmesh import TetMesh
 
 Vec3 = tuple[float, float, float]
 

@@ -59,7 +59,7 @@ def check_written(folder: Path) -> dict:
     import meshio
 
     from bsi_icp import metrics
-    from bsi_icp.sv.tetmesh import TetMesh
+    from bsi_icp.mesh.tetmesh import TetMesh
 
     rest = meshio.read(folder / "cage_rest.vtu")
     dfm = meshio.read(folder / "cage_deformed.vtu")

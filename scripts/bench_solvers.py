@@ -28,7 +28,7 @@ from bsi_icp.sv.problem import build
 from bsi_icp.sv.solvers import get_solver, spd
 from bsi_icp.sv.spaces import Space
 from bsi_icp.sv.step import Quadratic
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def bent_target(V: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from bsi_icp.sv import problem as pb
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import get_solver
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def twisted(V: np.ndarray, angle: float, stretch: float) -> np.ndarray:

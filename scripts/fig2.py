@@ -119,7 +119,7 @@ def read_result(folder: Path) -> dict | None:
     m = json.loads((folder / "metrics.json").read_text())
     hist = json.loads((folder / "history.json").read_text())
     rest, dfm = meshio.read(folder / "rest.vtu"), meshio.read(folder / "deformed.vtu")
-    from bsi_icp.sv.tetmesh import TetMesh
+    from bsi_icp.mesh.tetmesh import TetMesh
 
     mesh = TetMesh(rest.points, rest.cells_dict["tetra"])
     U = np.asarray(dfm.points, dtype=float)

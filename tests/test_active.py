@@ -9,7 +9,7 @@ from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import get_solver
 from bsi_icp.sv.solvers.active import block_slack
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def instance(energy, space, hard=True, angle=30.0):

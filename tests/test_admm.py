@@ -13,7 +13,7 @@ from bsi_icp.sv.solvers import get_solver
 from bsi_icp.sv.solvers import kernels
 from bsi_icp.sv.spaces import Space
 from bsi_icp.sv.step import Quadratic
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 RNG = np.random.default_rng(7)
 

@@ -9,7 +9,7 @@ from bsi_icp.sv import problem as pb
 from bsi_icp.sv.algorithm import algorithm2, eqc, relax
 from bsi_icp.sv.solvers import get_solver
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def twisted_bar(nx=8, angle=60.0, lift=2.0):

@@ -20,7 +20,7 @@ from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers.clarabel import ClarabelSolver, lmi_rows, svec_index
 from bsi_icp.sv.solvers.cvxpy import CvxpySolver, lmi_affine
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 L = 6.0
 

@@ -9,7 +9,7 @@ from bsi_icp.errors import MeshError
 from bsi_icp.mesh.cage import enclosing_cage, interior_cage
 from bsi_icp.mesh.embedding import barycentric_embedding, embed, embedding_is_contained, locate, mls_embedding
 from bsi_icp.mesh.generate import box
-from bsi_icp.sv.tetmesh import TetMesh, signed_volumes
+from bsi_icp.mesh.tetmesh import TetMesh, signed_volumes
 
 
 def sphere(res=12):

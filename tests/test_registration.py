@@ -38,7 +38,7 @@ def test_bsi_guarantees_hold_on_written_cage(bsi_run):
     dfm = meshio.read(out / "cage_deformed.vtu")
     T = rest.cells_dict["tetra"]
     np.testing.assert_array_equal(T, dfm.cells_dict["tetra"])
-    from bsi_icp.sv.tetmesh import TetMesh
+    from bsi_icp.mesh.tetmesh import TetMesh
 
     mesh = TetMesh(rest.points, T)
     A = mesh.jacobians(dfm.points)

@@ -3,7 +3,7 @@ import pytest
 
 from bsi_icp.errors import MeshError
 from bsi_icp.mesh.generate import bar, box
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def test_jacobian_operator_matches_per_tet_solve():

@@ -84,7 +84,7 @@ def _clearly_outside(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, rel: float =
     bounding-box diagonal (ray-cast occupancy and distance, open3d)."""
     import open3d as o3d
 
-    from ..sv.tetmesh import boundary_faces
+    from .tetmesh import boundary_faces
 
     F = boundary_faces(CT)
     origin = CV.mean(axis=0)

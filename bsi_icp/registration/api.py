@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import metrics
 from ..errors import ConfigError, InputError, MeshError
-from ..sv.tetmesh import TetMesh
+from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .icp import run_icp
 from .result import RegistrationResult

@@ -27,7 +27,7 @@ from ..sv.algorithm import algorithm2
 from ..sv.solvers import get_solver
 from ..sv.spaces import Space
 from ..sv.step import Quadratic
-from ..sv.tetmesh import TetMesh
+from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 
 

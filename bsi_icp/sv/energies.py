@@ -18,35 +18,35 @@ import numpy as np
 import scipy.sparse as sp
 
 from .step import Quadratic
-from .tetmesh import TetMesh
+from .jacobians import TetOperators
 
 ENERGIES = ("arap", "aaap", "dirichlet", "lscm", "l1cm", "eqc")
 
 
-def block_weights(mesh: TetMesh) -> np.ndarray:
+def block_weights(mesh: TetOperators) -> np.ndarray:
     """|t_j| repeated for the 9 entries of each A_j, ``(9m,)``."""
     return np.repeat(mesh.volumes, 9)
 
 
-def arap(mesh: TetMesh, R: np.ndarray) -> Quadratic:
+def arap(mesh: TetOperators, R: np.ndarray) -> Quadratic:
     """Σ_j |t_j| ‖A_j − R_j‖²_F for fixed ``R (m, 3, 3)``."""
     return Quadratic.least_squares(mesh.B, np.asarray(R, dtype=float).reshape(-1), block_weights(mesh))
 
 
-def arap_linear_term(mesh: TetMesh, R: np.ndarray) -> tuple[np.ndarray, float]:
+def arap_linear_term(mesh: TetOperators, R: np.ndarray) -> tuple[np.ndarray, float]:
     """The R-dependent part (q, c) of :func:`arap`; its P is ``dirichlet(mesh).P``."""
     w = block_weights(mesh)
     r = np.asarray(R, dtype=float).reshape(-1)
     return -2.0 * (mesh.B.T @ (w * r)), float(r @ (w * r))
 
 
-def dirichlet(mesh: TetMesh) -> Quadratic:
+def dirichlet(mesh: TetOperators) -> Quadratic:
     """Σ_j |t_j| ‖A_j‖²_F."""
     return _cached(mesh, "dirichlet",
                    lambda: Quadratic.least_squares(mesh.B, np.zeros(9 * mesh.m), block_weights(mesh)))
 
 
-def aaap_operator(mesh: TetMesh) -> tuple[sp.csr_matrix, np.ndarray]:
+def aaap_operator(mesh: TetOperators) -> tuple[sp.csr_matrix, np.ndarray]:
     """Difference operator ``D (9p, 9m)`` over face-adjacent pairs and weights ``(9p,)``."""
     pairs = mesh.face_adjacency
     p = len(pairs)
@@ -59,7 +59,7 @@ def aaap_operator(mesh: TetMesh) -> tuple[sp.csr_matrix, np.ndarray]:
     return D, w
 
 
-def _cached(mesh: TetMesh, name: str, make):
+def _cached(mesh: TetOperators, name: str, make):
     """Energies depend only on the rest mesh: compute each once per mesh (ICP rebuilds rounds)."""
     cache = mesh.__dict__.setdefault("_energy_cache", {})
     if name not in cache:
@@ -67,7 +67,7 @@ def _cached(mesh: TetMesh, name: str, make):
     return cache[name]
 
 
-def aaap(mesh: TetMesh) -> Quadratic:
+def aaap(mesh: TetOperators) -> Quadratic:
     """Σ_{t_i ∼ t_j} (|t_i| + |t_j|) ‖A_i − A_j‖²_F."""
     def make():
         D, w = aaap_operator(mesh)

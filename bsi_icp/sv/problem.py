@@ -22,7 +22,7 @@ from ..errors import ConfigError
 from . import energies
 from .spaces import Layout, Space, space_bounds, _rows
 from .step import Bound, Quadratic, StepProblem, pad_columns
-from .tetmesh import TetMesh
+from .jacobians import TetOperators
 
 
 @dataclass
@@ -39,7 +39,7 @@ class Handles:
 class SimplicialProblem:
     """A StepProblem template for one mesh, with its layout and the per-round arap term."""
 
-    mesh: TetMesh
+    mesh: TetOperators
     base: StepProblem
     layout: Layout
     energy: str
@@ -80,7 +80,7 @@ class SimplicialProblem:
         return x
 
 
-def build(mesh: TetMesh, energy: str = "arap", space: Space = Space(), handles: Handles | None = None,
+def build(mesh: TetOperators, energy: str = "arap", space: Space = Space(), handles: Handles | None = None,
           extra: Quadratic | None = None, weights: dict | None = None) -> SimplicialProblem:
     """The StepProblem template of ``energy`` over ``space`` with ``handles`` and an ``extra``
     quadratic on U (e.g. a registration fitting term).

@@ -1,13 +1,8 @@
-"""TetMesh: the Jacobian operator of a simplicial map, normalized volumes, face adjacency.
+"""TetMesh: a validated, positively oriented tet mesh with its cached operators.
 
-For tet j with vertices (v0, v1, v2, v3) and images (u0, u1, u2, u3), the affine map
-Φ|_j(x) = A_j x + δ_j satisfies A_j D_j = E_j with D_j = [v1−v0, v2−v0, v3−v0] and
-E_j = [u1−u0, u2−u0, u3−u0], i.e. A_j = E_j D_j⁻¹. This is eq. (13): multiplying by the
-centering matrix removes δ_j the same way.
-
-The operator ``B (9m, 3n)`` gives vec(A) = B @ U.ravel() (row-major vec, U (n, 3) raveled
-row-major): the coefficient of u_{k}[a] in A_j[a, b] is (D_j⁻¹)[k−1, b] for k = 1..3 and
-−Σ_k (D_j⁻¹)[k, b] for k = 0.
+The maths on plain arrays (edge matrices, signed volumes, the Jacobian operator ``B``) is in
+:mod:`bsi_icp.sv.jacobians`; the solver layer takes any object with the attributes of
+:class:`bsi_icp.sv.jacobians.TetOperators`, which this class has.
 """
 
 from __future__ import annotations
@@ -19,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import MeshError
+from ..sv.jacobians import edge_matrices, jacobian_operator, signed_volumes
 
 
 @dataclass
@@ -95,30 +91,6 @@ class TetMesh:
         """A_j for a map U (n, 3): ``(m, 3, 3)``."""
         E = edge_matrices(np.asarray(U, dtype=float), self.T)
         return E @ self.Dinv
-
-
-def signed_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """Signed volumes det[v1−v0, v2−v0, v3−v0] / 6, ``(m,)``."""
-    return np.linalg.det(edge_matrices(V, T)) / 6.0
-
-
-def edge_matrices(V: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """[v1−v0, v2−v0, v3−v0] as columns, ``(m, 3, 3)``."""
-    P = V[T]  # (m, 4, 3)
-    return np.transpose(P[:, 1:, :] - P[:, :1, :], (0, 2, 1))
-
-
-def jacobian_operator(Dinv: np.ndarray, T: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse ``B (9m, 3n)`` with vec(A_j) = B U.ravel(); see the module docstring."""
-    m = len(T)
-    coef = np.empty((m, 4, 3))  # coefficient of vertex k on column b
-    coef[:, 1:, :] = Dinv
-    coef[:, 0, :] = -Dinv.sum(axis=1)
-    j, a, b, k = np.meshgrid(np.arange(m), np.arange(3), np.arange(3), np.arange(4), indexing="ij")
-    rows = 9 * j + 3 * a + b
-    cols = 3 * T[j, k] + a
-    vals = coef[j, k, b]
-    return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(9 * m, 3 * n))
 
 
 _FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])  # outward for positive tets
