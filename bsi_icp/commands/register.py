@@ -45,22 +45,13 @@ def register_cmd(
     # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
     res.save(out)
-    typer.echo(summary_line(res))
+    typer.echo(res.summary())
     typer.echo(f"outputs in {out}")
     stopped = res.metrics.get("interrupted_at")
     if stopped is not None:
         typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "
                    f"of {res.config['iterations']}", err=True)
         raise typer.Exit(130)
-
-
-def summary_line(res) -> str:
-    m = res.metrics
-    s = (f"{res.method}: fit RMS {m['fit_rms']:.4g} of diagonal, scaled isometric max {m['scaled_isometric_max']:.4g} "
-         f"(mean {m['scaled_isometric_mean']:.4g}), flipped tets {m['flipped']}, surface flips {m['surface_flipped']}")
-    if "gt_mean" in m:
-        s += f", ground-truth error mean {m['gt_mean']:.4g} (initial {m['gt_initial_mean']:.4g})"
-    return s + f", {res.timings['total']:.1f}s"
 
 
 def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="output folder"),

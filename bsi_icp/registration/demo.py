@@ -16,7 +16,6 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
     """Register the demo pair with bsi-ICP and the baseline; write both results and a summary."""
     from ..mesh.io import save_surface
     from .api import register
-    from ..commands.register import summary_line
 
     out = Path(out)
     SV, SF, TV, TF = demo_pair(seed)
@@ -31,7 +30,7 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
             cfg["solver"] = solver
         res = register(src, tgt, cfg, ground_truth="same-connectivity", progress=progress)
         res.save(out / method)
-        echo(summary_line(res))
+        echo(res.summary())
         rows[method] = {k: res.metrics[k] for k in ("gt_mean", "gt_max", "fit_rms", "scaled_isometric_max",
                                                     "scaled_isometric_mean", "isometric_max", "flipped",
                                                     "surface_flipped")}

@@ -40,6 +40,15 @@ class RegistrationResult:
     source_path: Path | None = None
     target_path: Path | None = None
 
+    def summary(self) -> str:
+        """One line: fit, distortion, flips, ground-truth error when known, total time."""
+        m = self.metrics
+        s = (f"{self.method}: fit RMS {m['fit_rms']:.4g} of diagonal, scaled isometric max {m['scaled_isometric_max']:.4g} "
+             f"(mean {m['scaled_isometric_mean']:.4g}), flipped tets {m['flipped']}, surface flips {m['surface_flipped']}")
+        if "gt_mean" in m:
+            s += f", ground-truth error mean {m['gt_mean']:.4g} (initial {m['gt_initial_mean']:.4g})"
+        return s + f", {self.timings['total']:.1f}s"
+
     def save(self, out: str | Path) -> Path:
         """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu, cage_source.vtu,
         correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
