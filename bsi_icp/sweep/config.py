@@ -23,6 +23,7 @@ with ``file:line: field``.
 
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
@@ -110,6 +111,18 @@ class SweepConfig(_Strict):
         return self.resolve(self.output)
 
 
+def dataset_meshes(cfg: SweepConfig) -> list[Path]:
+    """Mesh files of the dataset folder matching its pattern, sorted by name."""
+    return sorted(p for p in cfg.folder.glob(cfg.dataset.pattern)
+                  if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+
+
+def grid_points(params: dict, grid: dict) -> list[dict]:
+    """Every combination of the grid values over the fixed params, in config order."""
+    keys = list(grid)
+    return [{**params, **dict(zip(keys, combo))} for combo in itertools.product(*(grid[k] for k in keys))]
+
+
 def _fail(path: Path, root, loc, msg: str) -> ConfigError:
     return ConfigError(f"{path}:{yamlpos.line_of(root, loc)}: {yamlpos.field_name(loc)}: {msg}")
 
@@ -157,8 +170,6 @@ def check(cfg: SweepConfig, root=None) -> None:
                 if not cfg.resolve(val, folder).is_file():
                     raise _fail(path, root, ("dataset", "pairs", i, key), f"file {cfg.resolve(val, folder)} does not exist")
     else:
-        from bsi_icp.sweep.plan import dataset_meshes
-
         if len(dataset_meshes(cfg)) < 2:
             raise _fail(path, root, ("dataset", "pattern"),
                         f"fewer than 2 meshes ({', '.join(MESH_SUFFIXES)}) match {cfg.dataset.pattern!r} in {folder}")
@@ -222,8 +233,6 @@ def _check_params(path, root, i: int, kind, m: MethodSpec) -> None:
                     err = e.errors()[0]
                     raise _fail(path, root, ("methods", i, "grid", key, j), f"{_pydantic_msg(err)} (got {v!r})") from None
     # cross-field rules (e.g. lambda_r_min <= lambda_r_max) on every grid point
-    from bsi_icp.sweep.plan import grid_points
-
     for point in grid_points(m.params, m.grid):
         try:
             model.model_validate(point)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Optional
 
 from bsi_icp.errors import ConfigError
-from bsi_icp.sweep.config import MESH_SUFFIXES, SweepConfig
+from bsi_icp.sweep.config import SweepConfig, dataset_meshes, grid_points
 
 
 @dataclass(frozen=True)
@@ -46,24 +46,12 @@ def series_of(stem: str) -> str:
     return m.group(0) if m else ""
 
 
-def dataset_meshes(cfg: SweepConfig) -> list[Path]:
-    """Mesh files of the dataset folder matching its pattern, sorted by name."""
-    return sorted(p for p in cfg.folder.glob(cfg.dataset.pattern)
-                  if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
-
-
 def canonical(obj) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 
 
 def params_hash(kind: str, params: dict) -> str:
     return hashlib.sha256(canonical({"kind": kind, "params": params}).encode()).hexdigest()[:16]
-
-
-def grid_points(params: dict, grid: dict) -> list[dict]:
-    """Every combination of the grid values over the fixed params, in config order."""
-    keys = list(grid)
-    return [{**params, **dict(zip(keys, combo))} for combo in itertools.product(*(grid[k] for k in keys))]
 
 
 def _pairs(cfg: SweepConfig) -> list[tuple[Path, Path, Optional[str], Optional[str]]]:
