@@ -1,7 +1,8 @@
 """Headless pictures of surfaces and tet meshes colored by a per-face / per-tet value.
 
-Matplotlib through its Agg canvas only (no display, no global backend switch), so it runs in
-tests, CI and on servers. Plain arrays in, a PNG out:
+The one way this package drives matplotlib: :func:`figure` gives a Figure on its own Agg
+canvas (no display, no pyplot state, no global backend switch), so it runs in tests, CI and on
+servers; :func:`save` and :func:`png` write it. Plain arrays in, a PNG out:
 
     render_surface(V (n,3), F (f,3), values (f,) | None, path)
     render_tetmesh(V (n,3), T (m,4), tet_values (m,), path)    boundary faces, colored by their tet
@@ -13,35 +14,46 @@ to read the shape; faces are depth-sorted by matplotlib (painter's algorithm).
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
+from .mesh.tetmesh import boundary_face_owners
+
 _LIGHT = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
 
 
-def boundary_faces(T: np.ndarray, V: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Faces of ``T (m, 4)`` that belong to one tet only: ``F (f, 3)`` and their tet ``owner (f,)``.
+def figure(size: tuple[float, float] = (6.4, 4.8), dpi: float | None = None):
+    """A matplotlib ``Figure`` of ``size`` inches on its own Agg canvas (``dpi`` None: rcParams)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    Faces are ordered so that their normal points away from the owner's fourth vertex in ``V``
-    (out of the mesh); without ``V`` in the order that is outward for positively oriented tets.
-    """
-    T = np.asarray(T, dtype=np.int64)
-    # face opposite local vertex i, outward when det[v1-v0, v2-v0, v3-v0] > 0
-    local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-    F = T[:, local].reshape(-1, 3)
-    opposite = T.reshape(-1)
-    owner = np.repeat(np.arange(len(T)), 4)
-    key = np.sort(F, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    once = cnt[inv.ravel()] == 1
-    F, owner, opposite = F[once], owner[once], opposite[once]
-    if V is not None:
-        V = np.asarray(V, dtype=float)
-        n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        inward = np.sum(n * (V[opposite] - V[F[:, 0]]), axis=1) > 0
-        F[inward] = F[inward][:, [0, 2, 1]]
-    return F, owner
+    fig = Figure(figsize=size, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def colormap(name: str):
+    """The registered matplotlib colormap ``name`` (a copy, safe to modify)."""
+    import matplotlib
+
+    return matplotlib.colormaps[name]
+
+
+def save(fig, path, **savefig) -> Path:
+    """Write ``fig`` to ``path`` (its folder is created); keywords go to ``Figure.savefig``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, **savefig)
+    return path
+
+
+def png(fig, **savefig) -> bytes:
+    """``fig`` as PNG bytes; keywords go to ``Figure.savefig``."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **savefig)
+    return buf.getvalue()
 
 
 def _shade(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -63,14 +75,11 @@ def render_surface(V: np.ndarray, F: np.ndarray, values: np.ndarray | None, path
     box in light gray for reference.
     """
     from matplotlib import cm, colors
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
-    fig = Figure(figsize=size, dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(size, dpi)
     ax = fig.add_subplot(111, projection="3d")
     shade = _shade(V, F)[:, None]
     if values is None:
@@ -85,7 +94,7 @@ def render_surface(V: np.ndarray, F: np.ndarray, values: np.ndarray | None, path
         hi = float(np.max(v[finite])) if vmax is None and finite.any() else (vmax if vmax is not None else 1.0)
         hi = hi if hi > lo else lo + 1e-12
         norm = colors.Normalize(lo, hi, clip=True)
-        cmap_ = cm.get_cmap(cmap) if hasattr(cm, "get_cmap") else __import__("matplotlib").colormaps[cmap]
+        cmap_ = colormap(cmap)
         rgb = cmap_(norm(np.where(finite, v, hi)))[:, :3]
         mark = ~finite if bad is None else (~finite | np.asarray(bad, dtype=bool))
         rgb[mark] = bad_color
@@ -115,10 +124,7 @@ def render_surface(V: np.ndarray, F: np.ndarray, values: np.ndarray | None, path
         if label:
             cb.set_label(label, fontsize=8)
     fig.subplots_adjust(left=0, right=0.95, top=0.93, bottom=0.02)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return save(fig, path)
 
 
 def render_tetmesh(V: np.ndarray, T: np.ndarray, tet_values: np.ndarray | None, path, *,
@@ -126,7 +132,7 @@ def render_tetmesh(V: np.ndarray, T: np.ndarray, tet_values: np.ndarray | None, 
     """PNG of the boundary of tet mesh ``(V (n,3), T (m,4))``, each boundary face colored by the
     value of its tet ``tet_values (m,)``; ``bad (m,) bool`` marks tets (e.g. flipped). Other
     keywords as :func:`render_surface`."""
-    F, owner = boundary_faces(T, V)
+    F, owner = boundary_face_owners(T, V)
     vals = None if tet_values is None else np.asarray(tet_values, dtype=float)[owner]
     fb = None if bad is None else np.asarray(bad, dtype=bool)[owner]
     return render_surface(V, F, vals, path, bad=fb, **kw)
@@ -139,11 +145,7 @@ def histogram(series: dict, path, *, weights: dict | None = None, bins: int = 60
     volume), on common bins (log-spaced on a log axis with ``log``, values must then be > 0);
     each series' maximum is marked by a triangle, as in the paper's Figure 2 inset.
     Non-finite values are left out and counted in the legend."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(size, dpi)
     ax = fig.add_subplot(111)
     clean = {k: np.asarray(v, dtype=float) for k, v in series.items()}
     allv = np.concatenate([v[np.isfinite(v)] for v in clean.values()])
@@ -169,7 +171,4 @@ def histogram(series: dict, path, *, weights: dict | None = None, bins: int = 60
         ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return save(fig, path)

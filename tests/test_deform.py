@@ -201,9 +201,10 @@ def test_small_bar_bsi_keeps_sigma_around_scale(tmp_path):
 # ---------------------------------------------------------------------------------- viz
 def test_viz_boundary_and_png(tmp_path):
     from bsi_icp import viz
+    from bsi_icp.mesh.tetmesh import boundary_face_owners
 
     V, T = bar(3, 2, 1)
-    F, owner = viz.boundary_faces(T, V)
+    F, owner = boundary_face_owners(T, V)
     assert len(F) == 2 * 2 * (3 * 2 + 3 * 1 + 2 * 1)  # two triangles per boundary cell face
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     assert np.all(np.sum(n * (V[F].mean(1) - V[T[owner]].mean(1)), axis=1) > 0)  # outward

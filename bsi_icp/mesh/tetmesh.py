@@ -114,9 +114,27 @@ def face_adjacency(T: np.ndarray) -> np.ndarray:
     return pairs[np.lexsort(pairs.T[::-1])]
 
 
-def boundary_faces(T: np.ndarray) -> np.ndarray:
-    """Faces used by exactly one tet, ``(f, 3)``, outward for positively oriented tets."""
-    F, _ = _all_faces(T)
+def boundary_face_owners(T: np.ndarray, V: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of ``T (m, 4)`` that belong to one tet only: ``F (f, 3)`` and their tet ``owner (f,)``.
+
+    Faces are ordered so that their normal points away from the owner's fourth vertex in ``V``
+    (out of the mesh); without ``V`` in the order that is outward for positively oriented tets.
+    """
+    T = np.asarray(T, dtype=np.int64)
+    F, owner = _all_faces(T)
+    opposite = T.reshape(-1)  # face i of a tet is opposite its local vertex i
     key = np.sort(F, axis=1)
     _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return F[counts[inv.ravel()] == 1]
+    once = counts[inv.ravel()] == 1
+    F, owner, opposite = F[once], owner[once], opposite[once]
+    if V is not None:
+        V = np.asarray(V, dtype=float)
+        n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        inward = np.sum(n * (V[opposite] - V[F[:, 0]]), axis=1) > 0
+        F[inward] = F[inward][:, [0, 2, 1]]
+    return F, owner
+
+
+def boundary_faces(T: np.ndarray) -> np.ndarray:
+    """Faces used by exactly one tet, ``(f, 3)``, outward for positively oriented tets."""
+    return boundary_face_owners(T)[0]

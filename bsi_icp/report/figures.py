@@ -1,4 +1,4 @@
-"""Report figures, rendered headless with matplotlib's Agg backend into PNG bytes.
+"""Report figures, rendered headless (:func:`bsi_icp.viz.figure`) into PNG bytes.
 
 - :func:`figure6`: the paper's Figure 6: per run, mean and max isometric distortion and the
   number of flipped elements (tets for cage methods, triangles for peers) against the fit,
@@ -13,28 +13,25 @@
 
 from __future__ import annotations
 
-import io
 from typing import Optional, Sequence
 
-import matplotlib
+import matplotlib.cm
+import matplotlib.colors
+import matplotlib.ticker
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
+from ..viz import colormap, figure
+from ..viz import png as _png
 
 MARKERS = "os^Dv<>pP*X"
 
 
 def png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return _png(fig, dpi=110, bbox_inches="tight")
 
 
 def _colors(methods: Sequence[str]) -> dict:
-    cmap = plt.get_cmap("tab10")
+    cmap = colormap("tab10")
     return {m: cmap(i % 10) for i, m in enumerate(methods)}
 
 
@@ -50,7 +47,8 @@ def figure6(rows: list[dict], fit_key: str = "fit_rms") -> bytes:
     panels = [("isometric_mean", "mean isometric distortion", True),
               ("isometric_max", "max isometric distortion", True),
               ("flipped", "flipped elements (tets / triangles)", False)]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    fig = figure((15, 4.4))
+    axes = fig.subplots(1, 3)
     for ax, (key, label, logy) in zip(axes, panels):
         tops = []
         for i, m in enumerate(methods):
@@ -86,7 +84,8 @@ def figure6(rows: list[dict], fit_key: str = "fit_rms") -> bytes:
 
 def distribution(series: dict[str, np.ndarray], title: str) -> bytes:
     """Overlaid histograms of per-element isometric distortion, one per label; flips counted in the legend."""
-    fig, ax = plt.subplots(figsize=(7.5, 4))
+    fig = figure((7.5, 4))
+    ax = fig.subplots()
     finite = [v[np.isfinite(v)] for v in series.values()]
     allv = np.concatenate([f for f in finite if len(f)] or [np.array([1.0])])
     lo, hi = max(1.0, float(allv.min())), max(float(allv.max()), 1.0 + 1e-6)
@@ -146,14 +145,14 @@ def renders(pair: str, S, F, T, G, deformed: dict[str, np.ndarray], vmax: Option
     rests = rests or {}
 
     n = 2 + len(deformed)
-    fig = plt.figure(figsize=(3.3 * n, 3.6))
+    fig = figure((3.3 * n, 3.6))
     ax = fig.add_subplot(1, n, 1, projection="3d")
     _surface(ax, S, F, title=f"source ({pair.split('->')[0]})")
     dist = {m: triangle_distortion(rests.get(m, S), D, F)["isometric"] for m, D in deformed.items()}
     fin = np.concatenate([d[np.isfinite(d)] for d in dist.values()] or [np.array([1.0])])
     vmax = vmax or max(float(np.percentile(fin, 99)) if len(fin) else 2.0, 1.01)
     norm = matplotlib.colors.Normalize(1.0, vmax)
-    cmap = plt.get_cmap("viridis").copy()
+    cmap = colormap("viridis")
     for i, (m, D) in enumerate(deformed.items()):
         d = dist[m]
         col = cmap(norm(np.where(np.isfinite(d), d, vmax)))
@@ -170,9 +169,10 @@ def renders(pair: str, S, F, T, G, deformed: dict[str, np.ndarray], vmax: Option
 def timings(rows: list[dict], stages: Sequence[str]) -> bytes:
     """Mean seconds per stage (stacked) for each method; ok runs only."""
     methods = sorted({r["method"] for r in rows})
-    fig, ax = plt.subplots(figsize=(8, 0.5 * len(methods) + 1.6))
+    fig = figure((8, 0.5 * len(methods) + 1.6))
+    ax = fig.subplots()
     left = np.zeros(len(methods))
-    cmap = plt.get_cmap("tab20")
+    cmap = colormap("tab20")
     for j, st in enumerate(stages):
         vals = np.zeros(len(methods))
         for i, m in enumerate(methods):
