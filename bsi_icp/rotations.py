@@ -347,3 +347,69 @@ def karcher_mean(rotations: np.ndarray, weights: np.ndarray | None = None, n: in
     energy = float(w @ discrete_energy(curves))
     return KarcherResult(mean, raw, so3, energy, curves, w, kept, float(np.max(angle(mean, R))),
                          tuple(rounds), conv)
+
+
+# ------------------------------------------------------------------------ Figure 11 grid, reference mean
+def default_corners() -> np.ndarray:
+    """Four corners [top-left, top-right, bottom-left, bottom-right]: a tilted box T, Rz(100°)T,
+    Ry(80°)T and Rz(100°)Ry(80°)T, so the top border is an in-plane (world z) rotation."""
+    T = Rotation.from_euler("xyz", [35, -20, 10], degrees=True).as_matrix()
+    Rz = Rotation.from_euler("z", 100, degrees=True).as_matrix()
+    Ry = Rotation.from_euler("y", 80, degrees=True).as_matrix()
+    return np.stack([T, Rz @ T, Ry @ T, Rz @ Ry @ T])
+
+
+def bilinear_weights(size: int) -> np.ndarray:
+    """Weights ``(size, size, 4)`` of the corners at grid cell (row r, column c)."""
+    u = np.linspace(0, 1, size)
+    U, V = np.meshgrid(u, u)  # U across the columns, V down the rows
+    return np.stack([(1 - U) * (1 - V), U * (1 - V), (1 - U) * V, U * V], axis=-1)
+
+
+def grid_means(corners: np.ndarray, size: int, n: int, solver="clarabel") -> tuple[np.ndarray, np.ndarray]:
+    """Ours and Alexa's blends of ``corners (4,3,3)`` on the bilinear grid, each ``(size, size, 3, 3)``."""
+    W = bilinear_weights(size)
+    ours = np.empty((size, size, 3, 3))
+    alexa = np.empty_like(ours)
+    for r in range(size):
+        for c in range(size):
+            ours[r, c] = karcher_mean(corners, W[r, c], n, solver=solver).mean
+            alexa[r, c] = log_linear_blend(corners, W[r, c])
+    return ours, alexa
+
+
+def border_errors(corners: np.ndarray, ours: np.ndarray, alexa: np.ndarray) -> dict:
+    """Per border of the grid, how far ours and Alexa's blends are from the SO(3) geodesic
+    between its two corners: ``{name: (ours_slerp, alexa_slerp, ours_off, alexa_off)}`` in
+    radians, the max angle to SLERP at the cell's parameter and the max distance to the
+    geodesic curve itself (the off-path deviation the paper's blow-up shows)."""
+    size = ours.shape[0]
+    t = np.linspace(0, 1, size)
+    border = {"top": (0, 1, (0, slice(None))), "bottom": (2, 3, (-1, slice(None))),
+              "left": (0, 2, (slice(None), 0)), "right": (1, 3, (slice(None), -1))}
+    out = {}
+    for name, (a, b, sl) in border.items():
+        g = slerp(corners[a], corners[b], t)
+        off = [float(np.max(distance_to_geodesic(X[sl], corners[a], corners[b]))) for X in (ours, alexa)]
+        out[name] = (float(np.max(angle(ours[sl], g))), float(np.max(angle(alexa[sl], g))), *off)
+    return out
+
+
+def riemannian_karcher_mean(R: np.ndarray, w: np.ndarray, iters: int = 2000) -> np.ndarray:
+    """Reference for the docs: M <- M exp(Σ_j w_j log(Mᵀ R^j)) until the step is < 1e-14."""
+    w = np.asarray(w, float) / np.sum(w)
+    M = R[int(np.argmax(w))].copy()
+    for _ in range(iters):
+        g = w @ Rotation.from_matrix(np.einsum("ba,kbc->kac", M, R)).as_rotvec()
+        M = M @ Rotation.from_rotvec(g).as_matrix()
+        if np.linalg.norm(g) < 1e-14:
+            break
+    return M
+
+
+def random_ball(rng, k: int, radius: float) -> np.ndarray:
+    """``k`` rotations ``(k, 3, 3)`` uniform in a geodesic ball of ``radius`` about a random centre."""
+    v = rng.normal(size=(k, 3))
+    v /= np.linalg.norm(v, axis=1)[:, None]
+    r = radius * rng.uniform(0, 1, size=k) ** (1 / 3)
+    return Rotation.random(random_state=rng).as_matrix() @ Rotation.from_rotvec(v * r[:, None]).as_matrix()

@@ -218,7 +218,7 @@ def test_solver_parameter_is_used():
 
 # ------------------------------------------------------------------ Alexa vs ours (Figure 11)
 def test_alexa_blend_leaves_the_border_geodesics_ours_does_not():
-    from bsi_icp.commands.rotations import border_errors, default_corners, grid_means
+    from bsi_icp.rotations import border_errors, default_corners, grid_means
 
     C = default_corners()
     ours, alexa = grid_means(C, 3, 4)
