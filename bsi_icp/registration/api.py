@@ -17,6 +17,7 @@ from .. import metrics
 from ..errors import ConfigError, InputError, MeshError
 from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
+from .estimation import estimation
 from .icp import run_icp
 from .result import RegistrationResult
 
@@ -150,7 +151,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["solve"] = state.timings["solve"]
 
     deformed = W @ state.U
-    scale = state.scale if cfg.method == "bsi" else None
+    est = estimation(cfg.method)
+    scale = est.distortion_scale(state.scale)
     A = cage.jacobians(state.U)
     vol_scale = metrics.volume_scale(1.0, float(np.sum(np.linalg.det(A) * cage.volumes)))
     per = metrics.tet_distortion(A, scale if scale is not None else vol_scale)
@@ -162,8 +164,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["fit_rms"] = float(final.stats["rms_distance"]) / diag
     summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
     summary["scale"] = float(scale if scale is not None else vol_scale)
-    summary["k_final"] = float(state.k) if cfg.method == "bsi" else None
-    summary["lambda_r_final"] = float(state.lambda_r) if cfg.method == "baseline" else None
+    summary.update(est.final(state.stage))
     summary["iterations"] = len(state.history)
     summary["interrupted_at"] = state.interrupted
     summary["cage_tets"] = int(cage.m)

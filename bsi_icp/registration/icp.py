@@ -1,12 +1,9 @@
-"""The two non-rigid ICP loops of paper §6.2, sharing matching, bookkeeping and stopping.
+"""The non-rigid ICP loop of paper §6.2, one loop for both methods.
 
-Both alternate closest-point matching with a deformation step of the cage map Φ = Φ_U
-(the surface is Φ(S) = W U):
-
-  baseline   minimize λ_f f_fit + λ_s aaap + λ_r arap,   λ_r⁽ⁿ⁾ = max(λ_r^max / δⁿ, λ_r^min),
-             each iteration a few local/global ARAP rounds (Algorithm 2 with no bounds);
-  bsi-ICP    minimize λ_f f_fit + λ_s aaap  subject to k-bsi,  k⁽ⁿ⁾ = min(1 + nΔ, k_max),
-             each iteration a few rounds of Algorithm 2 warm-started from the last iterate.
+Each iteration alternates closest-point matching with a deformation step of the cage map
+Φ = Φ_U (the surface is Φ(S) = W U): a few rounds of Algorithm 2 warm-started from the last
+iterate, on the step problem of the method's :class:`~bsi_icp.registration.estimation.Estimation`
+(bsi-ICP: k-bsi with k⁽ⁿ⁾ growing; baseline: ARAP with λ_r⁽ⁿ⁾ shrinking).
 
 f_fit is the HKS-weighted bidirectional closest-point energy (eq. 16), normalized by the
 total weight and the squared diagonal of the target's bounding box.
@@ -22,13 +19,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import metrics
-from ..sv import problem as pb
-from ..sv.algorithm import algorithm2
-from ..sv.solvers import get_solver
-from ..sv.spaces import Space
-from ..sv.step import Quadratic
 from ..mesh.tetmesh import TetMesh
+from ..sv.algorithm import algorithm2
+from ..sv.step import Quadratic
 from .config import RegistrationConfig
+from .estimation import Estimation, Stage, estimation
 
 
 @dataclass
@@ -45,14 +40,9 @@ class ICPState:
     certificate: dict = field(default_factory=dict)
     interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
 
-
-def schedule(cfg: RegistrationConfig, n: int) -> float:
-    """k⁽ⁿ⁾ = 1 + nΔ for bsi-ICP at ICP iteration n = 1, 2, … (the k = 1 stage, a similarity
-    transform, is the similarity alignment that precedes the loop), λ_r⁽ⁿ⁾ for the baseline
-    at n = 0, 1, …"""
-    if cfg.method == "bsi":
-        return float(min(1.0 + (n + 1) * cfg.delta, cfg.k_max))
-    return float(max(cfg.lambda_r_max / cfg.delta_r ** n, cfg.lambda_r_min))
+    @property
+    def stage(self) -> Stage:
+        return Stage(self.k, self.lambda_r)
 
 
 def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
@@ -68,11 +58,12 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     ``interrupted`` set to the iteration it stopped; otherwise it propagates.
     """
     state = ICPState(U=cage.V.copy())
-    solver = get_solver(cfg.solver) if cfg.method == "bsi" else get_solver("direct")
+    est = estimation(cfg.method)
+    solver = est.solver(cfg)
     prev_fit, warm = None, None
     for n in range(cfg.iterations):
         try:
-            done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress,
+            done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_fit, warm, progress,
                                               surface_faces, rest_surface)
         except KeyboardInterrupt:
             if not (keep_on_interrupt and state.history):
@@ -84,7 +75,8 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     return state
 
 
-def _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress, surface_faces, rest_surface):
+def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, prev_fit, warm, progress,
+               surface_faces, rest_surface):
     """One matching + deformation step; ``state`` is changed only once the step is complete.
     Returns (converged, the fit value, the solver's warm state)."""
     t0 = time.perf_counter()
@@ -92,24 +84,18 @@ def _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress, 
     fit, stats, raw = match(surf, n)
     t1 = time.perf_counter()
     extra = fit * cfg.lambda_fit
-    k, lam = state.k, state.lambda_r
-    if cfg.method == "bsi":
-        k = schedule(cfg, n)
-        tmpl = pb.build(cage, "aaap", Space("bsi", k), extra=extra, weights={"aaap": cfg.lambda_smooth})
-    else:
-        lam = schedule(cfg, n)
-        tmpl = pb.build(cage, "arap", Space("none"), extra=extra,
-                        weights={"aaap": cfg.lambda_smooth, "arap": lam})
+    stage = est.stage(cfg, n, state.stage)
+    tmpl = est.template(cage, extra, cfg, stage)
     x0 = tmpl.initial_x(state.U)
     res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0, warm=warm)
     t2 = time.perf_counter()
     # the step's results, then the state in one go (an interrupt before it keeps the last one)
-    new = ICPState(U=tmpl.U(res.x), scale=state.scale, k=k, lambda_r=lam)
+    new = ICPState(U=tmpl.U(res.x), scale=state.scale, k=stage.k, lambda_r=stage.lambda_r)
     if "s" in tmpl.layout.names:
         new.scale = float(res.x[tmpl.layout.names["s"]][0])
-    certificate = res.problem.residuals(res.x) if cfg.method == "bsi" else {}
+    certificate = est.certificate(res)
     fit_value = fit.value(new.U.ravel())
-    entry = _iteration_entry(n, cfg, new, cage, fit_value, stats, t2 - t0, res)
+    entry = _iteration_entry(n, est, new, cage, fit_value, stats, t2 - t0, res)
     if surface_faces is not None and rest_surface is not None:
         entry["surface_flipped"] = int(metrics.triangle_flips(rest_surface, W @ new.U, surface_faces).sum())
     state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
@@ -119,23 +105,19 @@ def _iteration(n, state, cage, W, match, cfg, solver, prev_fit, warm, progress, 
     state.history.append(entry)
     if progress is not None:
         progress(entry)
-    at_end_of_schedule = (state.k >= cfg.k_max) if cfg.method == "bsi" else (state.lambda_r <= cfg.lambda_r_min)
-    converged = (prev_fit is not None and at_end_of_schedule
+    converged = (prev_fit is not None and est.at_end_of_schedule(cfg, state.stage)
                  and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300))
     # duals carry over: the cones change little between iterations
     return converged, fit_value, res.solver_state
 
 
-def _iteration_entry(n, cfg, state, cage, fit_value, stats, seconds, res) -> dict:
+def _iteration_entry(n, est: Estimation, state: ICPState, cage, fit_value, stats, seconds, res) -> dict:
     A = cage.jacobians(state.U)
-    per = metrics.tet_distortion(A, state.scale if cfg.method == "bsi" else None)
+    per = metrics.tet_distortion(A, est.distortion_scale(state.scale))
     e = {"iteration": n, "fit_energy": float(fit_value), "max_isometric": float(per["isometric"].max()),
          "max_scaled_isometric": float(per["scaled_isometric"].max()), "flipped": int(per["flipped"].sum()),
          "seconds": float(seconds), "rounds": len(res.history)}
-    if cfg.method == "bsi":
-        e.update(k=state.k, scale=state.scale)
-    else:
-        e.update(lambda_r=state.lambda_r)
+    e.update(est.entry(state.stage, state.scale))
     e.update({k: v for k, v in stats.items() if isinstance(v, (int, float))})
     if res.history and "certified" in res.history[-1]:
         e["certified"] = bool(res.history[-1]["certified"])
