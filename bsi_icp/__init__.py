@@ -7,7 +7,7 @@ Programming", SIGGRAPH 2014.
 import os as _os
 import sys as _sys
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: F401
 
 # numba's parallel kernels run on GNU OpenMP (libgomp), the runtime MKL PARDISO is told to use
 # (sv.solvers.pardiso) and CHOLMOD links, so that all of them share one pool of threads on the

@@ -33,7 +33,7 @@ import uuid
 from pathlib import Path
 from typing import Optional
 
-from bsi_icp import __version__
+from bsi_icp.version import __version__
 from bsi_icp.atomic import output_dir
 from bsi_icp.errors import ConfigError, InputError
 from bsi_icp.sweep.config import SweepConfig
