@@ -8,13 +8,13 @@ from __future__ import annotations
 
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from ..config_io import StrictModel
 
 
-class RegistrationConfig(BaseModel):
+class RegistrationConfig(StrictModel):
     """Parameters of one registration; see docs/registration.md for what each one does."""
-
-    model_config = ConfigDict(extra="forbid")
 
     method: Literal["bsi", "baseline"] = "bsi"
     # --- pre-processing

@@ -28,18 +28,15 @@ import os
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
-from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, StrictFloat, StrictInt, StrictStr, TypeAdapter,
+from pydantic import (ConfigDict, Field, PrivateAttr, StrictFloat, StrictInt, StrictStr, TypeAdapter,
                       ValidationError, field_validator)
 
+from bsi_icp.config_io import StrictModel as _Strict
+from bsi_icp.config_io import field_name, line_of, parse_yaml
 from bsi_icp.errors import ConfigError
 from bsi_icp.sweep import methods as _methods
-from bsi_icp.sweep import yamlpos
 
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 class PairSpec(_Strict):
@@ -124,7 +121,7 @@ def grid_points(params: dict, grid: dict) -> list[dict]:
 
 
 def _fail(path: Path, root, loc, msg: str) -> ConfigError:
-    return ConfigError(f"{path}:{yamlpos.line_of(root, loc)}: {yamlpos.field_name(loc)}: {msg}")
+    return ConfigError(f"{path}:{line_of(root, loc)}: {field_name(loc)}: {msg}")
 
 
 def _pydantic_msg(err: dict) -> str:
@@ -139,7 +136,7 @@ def _pydantic_msg(err: dict) -> str:
 def load(path: str | Path) -> SweepConfig:
     """Read, validate and resolve a sweep config; ConfigError names ``file:line: field`` on any error."""
     path = Path(path)
-    data, root = yamlpos.load(path)
+    data, root = parse_yaml(path, "sweep config")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}:1: <document>: a sweep config is a mapping with name, output, dataset, methods")
     try:

@@ -27,13 +27,15 @@ from typing import Annotated, Callable, Literal, Optional, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
+from bsi_icp.config_io import StrictModel
+
 Pos = Annotated[StrictFloat, Field(gt=0)]
 NonNeg = Annotated[StrictFloat, Field(ge=0)]
 PosInt = Annotated[StrictInt, Field(gt=0)]
 
 
-class _Params(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Params(StrictModel):
+    """Parameters of a method kind (unknown ones are errors)."""
 
 
 Step = tuple[StrictFloat, StrictFloat, StrictFloat, StrictInt]
