@@ -14,6 +14,7 @@ import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -85,6 +86,14 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
         raise
 
 
+def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Path:
+    """Call ``write(tmp)`` for a temporary file next to ``path``, then rename it onto ``path``
+    (:func:`atomic_path`); returns ``path``."""
+    with atomic_path(path) as tmp:
+        write(tmp)
+    return Path(path)
+
+
 def _plain(o):
     if isinstance(o, dict):
         return {str(k): _plain(v) for k, v in o.items()}
@@ -113,13 +122,3 @@ def write_json(path, data) -> None:
 def write_yaml(path, data) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
-
-
-def write_tetmesh(path, V: np.ndarray, T: np.ndarray, cell_data: dict | None = None) -> None:
-    """A tet mesh as VTU (meshio), with per-tet arrays in ``cell_data``."""
-    import meshio
-
-    cd = {k: [np.asarray(v)] for k, v in (cell_data or {}).items()}
-    mesh = meshio.Mesh(np.asarray(V, dtype=float), [("tetra", np.asarray(T, dtype=np.int64))], cell_data=cd)
-    with atomic_path(path) as tmp:
-        meshio.write(str(tmp), mesh, file_format="vtu")

@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
 from . import metrics
-from .atomic import output_dir, write_json, write_tetmesh, write_yaml
+from .atomic import output_dir, write_json, write_yaml
+from .config_io import StrictModel as _Strict
 from .errors import ConfigError, InputError, MeshError
 from .mesh import generate
 from .sv import problem as pb
@@ -26,13 +27,10 @@ from .sv.algorithm import algorithm2, eqc
 from .sv.energies import ENERGIES
 from .sv.solvers import get_solver
 from .sv.spaces import SPACES, Space
+from .mesh.io import save_tetmesh
 from .mesh.tetmesh import TetMesh
 
 Vec3 = tuple[float, float, float]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 class Generator(_Strict):
@@ -298,14 +296,14 @@ def write_outputs(out: Path, result: dict, cfg: DeformConfig) -> None:
     """rest.vtu, deformed.vtu (per-tet σ, distortions, flipped), metrics/history/config files."""
     out = output_dir(out)
     mesh = result["mesh"]
-    write_tetmesh(out / "rest.vtu", mesh.V, mesh.T)
+    save_tetmesh(out / "rest.vtu", mesh.V, mesh.T)
     per = result["per_tet"]
     cell = {"sigma_min": per["sigma_min"], "sigma_max": per["sigma_max"], "det": per["det"],
             "conformal": np.where(np.isfinite(per["conformal"]), per["conformal"], -1.0),
             "isometric": np.where(np.isfinite(per["isometric"]), per["isometric"], -1.0),
             "scaled_isometric": np.where(np.isfinite(per["scaled_isometric"]), per["scaled_isometric"], -1.0),
             "flipped": per["flipped"].astype(np.int32)}
-    write_tetmesh(out / "deformed.vtu", result["U"], mesh.T, cell)
+    save_tetmesh(out / "deformed.vtu", result["U"], mesh.T, cell)
     write_json(out / "metrics.json", result["metrics"])
     write_json(out / "history.json", result["history"])
     write_yaml(out / "config.yaml", cfg.model_dump(mode="json"))

@@ -17,15 +17,15 @@ Every write is atomic: a temp file in the destination folder, then ``os.replace`
 
 from __future__ import annotations
 
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write as _atomic_write
 from ..errors import InputError, MeshError
+from ..metrics import triangle_areas
 
 SURFACE_FORMATS = {".ply": "ply", ".obj": "obj", ".off": "off", ".stl": "stl", ".vtk": "vtk",
                    ".vtu": "vtu", ".xyz": "xyz"}
@@ -193,7 +193,7 @@ def mesh_defects(V: np.ndarray, F: np.ndarray) -> dict:
 def zero_area_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Mask ``(m,)`` of faces with a repeated vertex or area ≤ 1e-14·(bbox diagonal)²."""
     rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
-    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    a = triangle_areas(V, F)
     diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
     return rep | (a <= 1e-14 * diag * diag)
 
@@ -240,21 +240,6 @@ def repair_surface(surf: Surface) -> Surface:
 
 
 # ------------------------------------------------------------------------------ writing
-def _atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` for a temp file next to ``path``, then rename it over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def save_surface(path, V: np.ndarray, F: np.ndarray | None = None) -> Path:
     """Write ``V (n, 3)``, ``F (m, 3)`` in the format the suffix names (atomic)."""
     import meshio

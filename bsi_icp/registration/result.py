@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path, output_dir, write_json, write_tetmesh, write_yaml
+from ..atomic import atomic_path, output_dir, write_json, write_yaml
 
 
 @dataclass
@@ -52,7 +52,7 @@ class RegistrationResult:
     def save(self, out: str | Path) -> Path:
         """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu, cage_source.vtu,
         correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
-        from ..mesh.io import save_surface
+        from ..mesh.io import save_surface, save_tetmesh
 
         out = output_dir(out)
         suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
@@ -60,15 +60,15 @@ class RegistrationResult:
             suffix = ".ply"
         stem = self.source_path.stem if self.source_path is not None else "source"
         save_surface(out / f"{stem}_deformed{suffix}", self.deformed_V, self.source_F)
-        write_tetmesh(out / "cage_rest.vtu", self.cage_V, self.cage_T)
+        save_tetmesh(out / "cage_rest.vtu", self.cage_V, self.cage_T)
         # the cage in the source's own frame: ``cage_file`` of a later run reuses it exactly
         Minv = np.linalg.inv(np.asarray(self.alignment, dtype=float))
-        write_tetmesh(out / "cage_source.vtu", self.cage_V @ Minv[:3, :3].T + Minv[:3, 3], self.cage_T)
+        save_tetmesh(out / "cage_source.vtu", self.cage_V @ Minv[:3, :3].T + Minv[:3, 3], self.cage_T)
         cell = {}
         for key, v in self.per_tet.items():
             v = np.asarray(v, dtype=float)
             cell[key] = np.where(np.isfinite(v), v, -1.0)  # VTK has no inf; -1 marks a flipped tet
-        write_tetmesh(out / "cage_deformed.vtu", self.cage_U, self.cage_T, cell)
+        save_tetmesh(out / "cage_deformed.vtu", self.cage_U, self.cage_T, cell)
         with atomic_path(out / "correspondences.npz") as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **{k: np.asarray(v) for k, v in self.correspondences.items()})

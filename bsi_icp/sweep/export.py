@@ -10,6 +10,7 @@ import csv
 import math
 from pathlib import Path
 
+from bsi_icp.atomic import atomic_path
 from bsi_icp.sweep.store import flatten
 
 
@@ -20,20 +21,13 @@ def columns(flat: list[dict]) -> list[str]:
     return list(cols)
 
 
-def _atomic(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(path.name + ".part")
-
-
 def to_csv(rows: list[dict], path: str | Path) -> None:
     path = Path(path)
     flat = [flatten(r) for r in rows]
-    tmp = _atomic(path)
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns(flat), restval="")
         w.writeheader()
         w.writerows(flat)
-    tmp.replace(path)
 
 
 def to_parquet(rows: list[dict], path: str | Path) -> None:
@@ -52,9 +46,8 @@ def to_parquet(rows: list[dict], path: str | Path) -> None:
         elif len(kinds) > 1:
             vals = [None if v is None else str(v) for v in vals]
         data[c] = vals
-    tmp = _atomic(path)
-    pq.write_table(pa.table(data), tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        pq.write_table(pa.table(data), tmp)
 
 
 def _fmt(v) -> str:
