@@ -121,3 +121,8 @@ def ground_truth_error(deformed: np.ndarray, target: np.ndarray) -> dict[str, fl
     d = np.linalg.norm(np.asarray(deformed) - np.asarray(target), axis=1) / bbox_diagonal(target)
     return {"gt_mean": float(d.mean()), "gt_median": float(np.median(d)),
             "gt_p95": float(np.percentile(d, 95)), "gt_max": float(d.max())}
+
+
+def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Areas ``(f,)`` of the triangles ``F (f, 3)`` on vertices ``V (n, 3)``: ½‖(v1 − v0) × (v2 − v0)‖."""
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)

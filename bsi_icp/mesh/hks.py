@@ -29,6 +29,7 @@ import scipy.sparse.linalg as sla
 from scipy.spatial import cKDTree
 
 from ..errors import MeshError
+from ..metrics import triangle_areas
 
 
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
@@ -49,11 +50,6 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
     L = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
     return (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsr()
-
-
-def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Areas ``(m,)`` of the triangles."""
-    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
 
 
 def mass_matrix(V: np.ndarray, F: np.ndarray) -> sp.dia_matrix:

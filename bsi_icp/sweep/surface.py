@@ -46,11 +46,6 @@ def same_connectivity(a: str | Path, b: str | Path) -> bool:
     return Va.shape == Vb.shape and Fa.shape == Fb.shape and bool(np.array_equal(Fa, Fb))
 
 
-def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Areas ``(f,)`` of the triangles ``F`` on vertices ``V``."""
-    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-
-
 def closest_distances(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Distance ``(k,)`` from each point of ``P (k,3)`` to the surface ``(V, F)``.
 
@@ -86,7 +81,7 @@ def surface_scores(S: np.ndarray, F: np.ndarray, D: np.ndarray, T: np.ndarray, G
     conformal_mean/max, flipped (= surface_flipped, triangles), fit_rms, scale, gt_* when
     ``ground_truth`` (requires ``T`` to share ``S``'s vertex order).
     """
-    a0, a1 = triangle_areas(S, F), triangle_areas(D, F)
+    a0, a1 = M.triangle_areas(S, F), M.triangle_areas(D, F)
     scale = float(np.sqrt(max(a1.sum(), 1e-300) / a0.sum()))
     per = M.triangle_distortion(S, D, F, scale=scale)
     out = M.summarize(per, a0 / a0.sum())
