@@ -41,24 +41,24 @@ class _Params(StrictModel):
 Step = tuple[StrictFloat, StrictFloat, StrictFloat, StrictInt]
 
 
-class NricpAmbergParams(_Params):
+class _NricpParams(_Params):
+    """The options trimesh's two non-rigid ICPs share (None: trimesh's default)."""
+    distance_threshold: Optional[Pos] = None
+    use_faces: Optional[StrictBool] = None
+    use_vertex_normals: Optional[StrictBool] = None
+    neighbors_count: Optional[PosInt] = None
+
+
+class NricpAmbergParams(_NricpParams):
     """trimesh.registration.nricp_amberg; ``steps`` rows are (ws, wl, wn, max_iter)."""
     steps: Optional[list[Step]] = None
     eps: Optional[Pos] = None
     gamma: Optional[Pos] = None
-    distance_threshold: Optional[Pos] = None
-    use_faces: Optional[StrictBool] = None
-    use_vertex_normals: Optional[StrictBool] = None
-    neighbors_count: Optional[PosInt] = None
 
 
-class NricpSumnerParams(_Params):
+class NricpSumnerParams(_NricpParams):
     """trimesh.registration.nricp_sumner; ``steps`` rows are (wc, wi, ws, wl, wn) per trimesh."""
     steps: Optional[list[list[StrictFloat]]] = None
-    distance_threshold: Optional[Pos] = None
-    use_faces: Optional[StrictBool] = None
-    use_vertex_normals: Optional[StrictBool] = None
-    neighbors_count: Optional[PosInt] = None
     face_pairs_type: Optional[Literal["vertex", "edge"]] = None
 
 
