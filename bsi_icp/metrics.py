@@ -1,4 +1,4 @@
-"""Metrics shared by every method, ours and peers (design.md §5).
+"""Metrics shared by every method, ours and peers (definitions: docs/metrics.md).
 
 Per tet j with singular values σ1 ≥ σ2 ≥ σ3 of A_j:
     isometric distortion          max(σ1, 1/σ3)

@@ -154,8 +154,8 @@ def _quiet_tetwild(pytetwild, V, F, L, epsilon):
     existed = junk.exists()
     try:
         # the optimization stops at a conformal AMIPS energy of 30 (fTetWild's default 10) and
-        # after 20 passes (default 80): a cage needs valid, not optimal, tets; on the human
-        # test surface this takes 1.8 s instead of 4.1 s per call
+        # after 20 passes (default 80): a cage needs valid, not optimal, tets, and this halves
+        # the cage's time
         return pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_abs=float(L),
                                         epsilon=epsilon, num_threads=1, quiet=True,
                                         stop_energy=30.0, num_opt_iter=20)

@@ -154,7 +154,7 @@ def vertex_normals(V: np.ndarray, F: np.ndarray | None, k: int = 10) -> np.ndarr
     F = np.asarray(F, dtype=np.int64)
     A = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # 2·area·normal
     # Σ over the faces at each vertex, corner 0, 1 then 2 in face order (np.add.at's order, so
-    # the same sums to the bit), by bincount: 3.6 ms against 9.0 ms for the human test target
+    # the same sums to the bit), by bincount, which is faster than np.add.at
     idx = F.T.ravel()
     N = np.stack([np.bincount(idx, np.tile(A[:, d], 3), minlength=len(V)) for d in range(3)], axis=1)
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)

@@ -42,7 +42,7 @@ def locate(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10,
     largest smallest barycentric is kept. Points that the first candidates miss are tested
     against the cage's boundary surface first (ray-cast occupancy and distance, open3d), and
     those clearly outside are not searched further: with an interior cage half the surface
-    lies outside, and searching all tets for each of them cost 19 s on the human test pair."""
+    lies outside, and searching all tets for each of them dominated the embedding's time."""
     CV, CT, P = _check(CV, CT, P)
     m = len(CT)
     X = CV[CT]

@@ -52,8 +52,8 @@ def _surface(x, role: str):
 
 def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
     """(CV, CT, kind) for ``cfg.cage``. "auto" takes the interior cage for a watertight source
-    (an articulated body: a cage filling the space between the legs keeps them together; human
-    test pair gt 0.0069 against 0.0102 enclosing) and the enclosing one for an open surface."""
+    (an articulated body: a cage filling the space between the legs keeps them together;
+    docs/registration.md, "Cage") and the enclosing one for an open surface."""
     from ..mesh import cage as cage_mod
 
     kind = cfg.cage
@@ -84,7 +84,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
     ``ground_truth``: None, ``'same-connectivity'`` (vertex i ↔ vertex i) or a path to a
     surface with the source's connectivity in the target's frame. Returns a
-    :class:`RegistrationResult` whose metrics are measured on the output (design.md §5).
+    :class:`RegistrationResult` whose metrics are measured on the output (docs/metrics.md).
     ``keep_on_interrupt``: a Ctrl-C during the ICP loop, after its first iteration, returns the
     result of the last completed iteration, measured and certified like a finished one, with
     ``metrics['interrupted_at']`` the iteration it stopped (the CLI writes it, then exits 130);

@@ -154,7 +154,7 @@ class Correspondences:
         """f_fit² as a Quadratic over U.ravel() (3 n_cage unknowns, row-major U)."""
         M, R, w = self.rows(W)
         # the same weight for x, y and z: P = 2 (MᵀWM) ⊗ I₃ and q = −2 vec(MᵀWR), formed on the
-        # n_cage scale (the 3×-larger M ⊗ I₃ product cost 2.2 s of a 30 s registration)
+        # n_cage scale (the 3×-larger M ⊗ I₃ product is a visible part of a registration)
         WM = sp.diags(w) @ M
         MtWM = sp.csr_matrix(M.T @ WM)
         return Quadratic(sp.kron(2.0 * MtWM, sp.identity(3), format="csr"), -2.0 * (WM.T @ R).ravel(),

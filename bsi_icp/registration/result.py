@@ -1,5 +1,5 @@
 """RegistrationResult: the deformed surface, the cage map, metrics, history; ``save()`` writes
-the outputs of design.md §4, each file atomically."""
+the files of docs/registration.md "Outputs", each atomically."""
 
 from __future__ import annotations
 

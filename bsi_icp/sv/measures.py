@@ -8,8 +8,8 @@ For each block A_j (3×3):
 
 σ from AᵀA is accurate to about ε σmax²/σmin absolutely, 1e-15 for the σmax/σmin ≤ 100 of any
 bounded map, far below the certificate's 1e-9. One compiled pass replaces a batched LAPACK SVD,
-an eigvalsh and a det (17 010 blocks: 17 ms against 46 ms in numpy; the active set, the re-fit
-and every certificate measure several times per round).
+an eigvalsh and a det, which matters because the active set, the re-fit and every certificate
+measure several times per round.
 """
 
 from __future__ import annotations
@@ -22,9 +22,8 @@ from .solvers.kernels import eigh3, gram_eigh3
 
 @njit(cache=True)
 def _measure(A, R, both, lo, svmax, svmin, lmin, det):
-    # serial on purpose: a parallel version (prange over chunks of blocks, 15 ms against 25 ms
-    # for 17 010 blocks) made whole registrations slower, by competing with the solver's OpenMP
-    # threads (teeth x03 -> x04: 28.3-29.7 s against 20.8-21.3 s serial, 21.7-24.0 s numpy)
+    # serial on purpose: a parallel version competes with the solver's OpenMP threads and made
+    # whole registrations slower (docs/solver.md, "Designs measured and not used")
     lam = np.empty(3)
     Q = np.empty((3, 3))
     a = np.empty((3, 3))

@@ -9,8 +9,8 @@ negative eigenvalue) and when A is rank deficient (then any completion of the nu
 minimizer; the one above is returned). Vectorized over a leading batch axis.
 
 ``closest_rotation`` of 3×3 blocks, called every Algorithm 2 round on every tet, is compiled
-(numba): the same R from AᵀA's eigenvectors and cross products, 1.6 ms against 10.9 ms for
-2 835 blocks, equal to the SVD's to 1e-13 (``tests/test_polar.py``).
+(numba): the same R from AᵀA's eigenvectors and cross products, several times faster than the
+batched SVD and equal to it to 1e-13 (``tests/test_polar.py``).
 """
 
 from __future__ import annotations

@@ -104,7 +104,7 @@ def lower_lmi_coefficients(R: np.ndarray) -> np.ndarray:
     C = np.zeros(batch + (n, n, n, n))  # (a, b, c, e): coefficient of A_ce in entry (a, b)
     eye = np.eye(n)
     Rt = 0.5 * np.swapaxes(R, -1, -2)   # Rt[..., a, c] = ½ R_ca
-    for j in range(n):                  # n strided additions (17 010 rotations: 28 ms, the einsum 102 ms)
+    for j in range(n):                  # n strided additions: faster than the equivalent einsum
         C[..., :, j, :, j] += Rt        # ½ R_ca δ_eb: entry (a, b = j), coefficient of A_cj
         C[..., j, :, :, j] += Rt        # ½ R_cb δ_ea: entry (a = j, b), coefficient of A_cj
     C = C.reshape(batch + (n, n, n * n))

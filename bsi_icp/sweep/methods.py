@@ -153,7 +153,7 @@ def resolve(run: str) -> Callable:
 class MethodOutput:
     """What a method returns to the worker.
 
-    metrics      flat dict of floats/ints (design.md §5 names)
+    metrics      flat dict of floats/ints (the names of docs/metrics.md)
     timings      stage -> seconds (``total`` at least)
     element      ``"tet"`` or ``"triangle"``: what ``per_element`` and ``flipped`` count
     per_element  name -> ``(m,)`` arrays (isometric, conformal, flipped, sigma_min, ...)

@@ -1,5 +1,5 @@
 """Peer methods for comparisons: surface registrations without a cage, scored by the same
-metrics as ours (on triangles, design.md §5).
+metrics as ours (on triangles, docs/metrics.md).
 
 - ``nricp_amberg``, ``nricp_sumner``: trimesh.registration (optional dependency ``trimesh``);
   landmarks of the pair, when given, become trimesh's ``source_landmarks`` / ``target_positions``.

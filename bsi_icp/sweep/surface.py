@@ -1,5 +1,5 @@
 """Surface meshes as the sweep needs them: read/write triangle meshes and score a deformed
-surface with the shared metrics of :mod:`bsi_icp.metrics` (design.md §5), for methods
+surface with the shared metrics of :mod:`bsi_icp.metrics` (docs/metrics.md), for methods
 that have no cage (peers, the stand-in method).
 
 Surface scoring, for rest vertices ``S (n,3)``, faces ``F (f,3)``, deformed ``D (n,3)``

@@ -218,9 +218,8 @@ class ActiveSetSolver:
         # of it is slack; a solve on |S| blocks costs about |S|/m of a full one.
         if isinstance(warm, dict) and warm.get("m") == m:
             tight = _as_pair(warm.get("tight", warm.get("active", keep)), m)
-            # a wider band when some block was tight: one relaxation instead of two (17 010
-            # tets, warm bench rounds: 5 250 tets in 1 solve, 4.4-5.7 s, against 2 900 + the
-            # violators in 2 solves, 6.8-7.6 s); none when none was: one sparse solve then
+            # a wider band when some block was tight: one relaxation instead of two on the warm
+            # bench rounds; none when none was: one sparse solve then
             keep |= _as_pair(warm.get("band", tight), m) if tight.any() else tight
         if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
             keep |= np.stack(block_slack(problem, warm["x"])) < self.near
@@ -240,8 +239,7 @@ class ActiveSetSolver:
         for outer in range(self.max_outer):
             # a bound kept on more than full_frac of its blocks: the relaxation becomes the full
             # problem (the factor then has the full pattern, and the other bound's LMIs cost less
-            # than the second relaxation they would save: 4 752-tet cold round, every upper LMI
-            # and the lower ones added as they bind, 45 iterations in 2 relaxations, against 19)
+            # than the second relaxation they would save; docs/solver.md, "Working set")
             if np.any(keep.sum(axis=1) > self.full_frac * has.sum(axis=1)):
                 keep = has.copy()
             full = np.array_equal(keep, has)
@@ -250,13 +248,13 @@ class ActiveSetSolver:
 
                 x = qp_minimizer(problem)  # no block kept: an equality-constrained QP in U
                 # the next relaxation starts from the round's warm iterate (feasible), not from
-                # this QP minimizer (which violates the blocks that will be added): 4 752 tets,
-                # all blocks, 18 iterations against 23
+                # this QP minimizer (which violates the blocks that will be added): fewer
+                # iterations
                 inner_warm = {"x": x0, "start_shift": 0.5} if x0 is not None else None
             else:
                 # a relaxation that may be followed by another keeps an interior iterate, and the
-                # next one starts there with the blocks it adds (``ipm``'s ``state_gap``: 5
-                # iterations against 10 on the 64 680-tet bench round that needs two)
+                # next one starts there with the blocks it adds (``ipm``'s ``state_gap``), in
+                # about half the iterations of a start from the minimizer
                 w = dict(inner_warm or {}, keep_state=not full)
                 res = self._inner_solve(self._relaxation(problem, keep), w)
                 iters += res.iterations
@@ -281,10 +279,9 @@ class ActiveSetSolver:
             if not viol.any():
                 break  # the relaxation's own minimizer is feasible: optimal
             if inner_warm is not None and -float(slack.min()) > self.state_viol:
-                # far outside a bound, the iterate is a worse start than the minimizer (a 144-tet
-                # test cage: 20 iterations against 13 at a relative violation of 1.4, 9 and 11
-                # against 10 near 1e-1, 7-8 against 8-10 at 1e-2 to 3e-2; the teeth
-                # registration's second relaxations start from violations of 1e-2 to 6e-2)
+                # far outside a bound (relative violation above ``state_viol``), the iterate is a
+                # worse start than the minimizer; the teeth registrations' second relaxations
+                # start well inside that threshold
                 inner_warm.pop("state", None)
             add = (viol | (slack < self.near)) & ~keep
             rest = np.where(keep | add, np.inf, slack).ravel()

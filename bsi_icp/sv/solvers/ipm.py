@@ -30,14 +30,11 @@ Each iteration is Mehrotra's predictor-corrector, with two changes for many smal
 not their minimum, and up to ``correctors`` Gondzio centrality correctors follow on the same
 factor, pushing the blocks whose trial products λ∘λ leave [0.1σμ, 10σμ] back into that band
 (:func:`.ipm_kernels.centrality_correction`); a corrector is kept when it lengthens the step
-by a tenth of what it aimed at. On the 16 000-tet bench round the affine step was held to
-0.3-0.5 by a tail of badly centred blocks (its 1 % quantile 0.64-0.97 after the first two
-iterations) and the corrector step by 1-100 blocks out of 34 020. Correctors are tried when the
-factor has at least ``corr_fill`` nonzeros per column (a factorization then costs hundreds of
-solves): cold 64 680-tet round 16 iterations against 25, 28.0-28.4 s against 31.7 s; 17 010
-tets 14 against 20 iterations in about the same time; not on the registrations' cages of up
-to about 6 000 tets (about 220 per column), where they cost time (``docs/solver.md``,
-"Centrality correctors").
+by a tenth of what it aimed at. On large cages the minimum step is held back by a tail of a few
+badly centred blocks, which the quantile and the correctors leave out or repair. Correctors are
+tried when the factor has at least ``corr_fill`` nonzeros per column (a factorization then
+costs hundreds of solves), so not on the registrations' cages of up to about 6 000 tets, where
+they cost time (docs/solver.md, "Structured interior point").
 
 The iterates stay in the interior of the cones (step to 99 % of the boundary); the method
 stops when the relative primal and dual residuals are ≤ ``tol`` and the gap, which bounds
@@ -250,12 +247,9 @@ class BorderedFactor:
     columns (a bound variable shared by every block, like the bsi scale s) are split off:
     K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (PARDISO, CHOLMOD
     or SuperLU), and the small dense Schur complement C − Bᵀ A⁻¹ B by
-    Cholesky. A dense column makes SuperLU's factor several times costlier (a 5 000-tet
-    interior cage: 0.95 s with it, 0.24 s without). CHOLMOD and PARDISO order it last
-    themselves, where it adds one row to L: they get the whole matrix (``split`` None: split for
-    SuperLU only;
-    captured 17 010-tet Newton matrix, N = 10 801, METIS: refactorization 147 ms against 213 ms
-    split, solve 3.3 ms against 8.1 ms, L 4.98 M nonzeros). The split and the symbolic
+    Cholesky. A dense column makes SuperLU's factor several times costlier. CHOLMOD and PARDISO
+    order it last themselves, where it adds one row to L, and are faster on the whole matrix
+    than split: they get it whole (``split`` None: split for SuperLU only). The split and the symbolic
     analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
     of one solve)."""
 
@@ -414,10 +408,8 @@ def _state_start(state: dict, groups: list, d: np.ndarray, free: np.ndarray, x_r
     solve of the same problem on fewer blocks (the previous relaxation of an active-set round).
     The blocks it holds keep their S and Y; a new block starts at its slack M_i(d) at that
     iterate, with eigenvalues raised to √μ, and Y_i = μ S_i⁻¹ (central); the linear rows keep
-    theirs when their number is the same. Measured on the 64 680-tet bench round that needs a
-    second relaxation (661 blocks added to 29 733): 5 iterations against 10 from the
-    relaxation's minimizer; over the 11 second relaxations of the teeth j01 → j02
-    registration, 124 iterations against 156."""
+    theirs when their number is the same. A second relaxation started so takes fewer iterations
+    than one started at the first relaxation's minimizer (docs/solver.md, "Working set")."""
     d = d.copy()
     d[free] = (np.asarray(state["x"], dtype=float) - x_ref)[free]
     mu = float(state["mu"]) / mag
@@ -452,23 +444,14 @@ class IPMSolver:
     ``threads``: numba threads for the block kernels (None: all; with CHOLMOD, 1 below
     ``THREADS_MIN`` LMI blocks, where the factorization dominates and numba's threads beside
     OpenBLAS's cost more than they save). PARDISO runs on numba's OpenMP runtime, and there all
-    threads throughout are as fast or faster: 5 bench rounds of ``active``, 3 alternating runs,
-    at 4 752 tets 2.73-2.91 s against 2.79-2.94 s with the threshold, at 756 tets 0.40-0.57 s
-    against 0.56-0.71 s. With CHOLMOD, measured with OpenBLAS's threads no longer spinning
-    after the factorization (:mod:`.spd`), 5 bench rounds of ``active`` at 4 752 tets, 3 runs
-    each: 6.40-6.84 s with the threshold at 4 000 blocks, 6.55-6.91 s at 500, 7.71-8.16 s on
-    one thread throughout (the full rounds, 9 504 blocks, 2.1-2.4 s on 2 threads against
-    2.6-3.0 s; the warm relaxations, about 1 700 blocks, 0.62-0.90 s on 1 against 0.74-1.02 s
-    on 2). At 17 010 tets the warm relaxations (6 500-7 400 blocks) took 3.0-3.4 s on 2 threads
-    against 3.0-3.9 s on 1.
+    threads throughout are as fast or faster.
     ``tol``: relative primal/dual residual and gap (objective scaled to order one, relative to
     the warm iterate, as in the clarabel backend); ``opt_tol``: the solve also stops once the
     gap, which bounds f(x) − f*, is this small relative to |f(x)| (warm rounds, where the
-    objective in d is far below f: on the 4 752-tet bench's rounds 2 and 3, 14 and 12
-    iterations instead of 15 and 13). ``fgap_max``: a gap ≤ ``tol`` relative to the objective
-    in d stops the solve only when it is also this small relative to |f(x)|: a cold round whose
-    objective falls 4·10⁴-fold stopped 5e-5 above f* without it (the arap/bsi test instance
-    with correctors).
+    objective in d is far below f, and a relative gap in d would ask for more iterations than f
+    needs). ``fgap_max``: a gap ≤ ``tol`` relative to the objective in d stops the solve only
+    when it is also this small relative to |f(x)|, so that a cold round whose objective falls by
+    orders of magnitude does not stop visibly above f*.
     ``correctors``, ``aspire``, ``beta``, ``gain``, ``aff_quantile``, ``corr_fill``: the
     centrality correctors (at most ``correctors`` per iteration, each aiming at the step
     α + ``aspire``, band ``beta`` × σμ, kept when the step grows by ``gain`` of the aim), the
@@ -478,21 +461,16 @@ class IPMSolver:
     cannot put a block outside its bound.
     ``start_shift``: the least eigenvalue the starting slacks are shifted up to (None: 1e-2 from
     a warm iterate, which keeps it, 0.5 from a cold start or after the rotations turned by more
-    than ``cold_turn``; see :meth:`_start_shift`; measured on the 4 752-tet bench instance:
-    cold 19 iterations with 0.5 against 33 with 1e-2, warm rounds 13-15 with 1e-2 against 18
-    with 0.5).
+    than ``cold_turn``; see :meth:`_start_shift`: a cold start far inside, a warm one near the
+    iterate it keeps).
     ``state_gap``: with ``warm['keep_state']`` the solve returns in ``info['state']`` its iterate
     at the first iteration whose relative gap is ≤ this (None if none was); passed back as
     ``warm['state']`` to a solve of the same problem with more blocks, the solve starts there
     (:func:`_state_start`), and from the warm x alone if that start fails or has not converged
     in ``state_max_iter`` iterations. The active-set backend does this between the relaxations
-    of one round. Measured with 1e-2, 1e-3 and 3e-4 on the 64 680-tet bench round: 5
-    iterations each, against 10; at 1e-5 the start was too near the boundary and the solve
-    failed. Over the teeth j01 → j02 registration's 11
-    second relaxations: 124 / 143 iterations at 1e-2 / 1e-4, against 156. From one round to
-    the next (new rotations, or a new objective and bound in registration) the same start
-    took more iterations than the floor: 25 and 32 against 14 on the 17 010-tet bench rounds
-    4 and 5, 1 027 against 568 over the teeth registration's first relaxations.
+    of one round; too small a ``state_gap`` starts too near the boundary. Between rounds (new
+    rotations, or a new objective and bound in registration) the same start takes more
+    iterations than the floor, so it is used within a round only.
     """
 
     name = "ipm"
@@ -515,7 +493,7 @@ class IPMSolver:
 
     def solve(self, problem: StepProblem, warm=None) -> StepResult:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
-        # only contend for the same cores (measured 1.6 s against 2.0-3.5 s on a 3k-tet round).
+        # only contend for the same cores, so they are limited to one.
         import numba
         from threadpoolctl import threadpool_limits
 
@@ -545,9 +523,7 @@ class IPMSolver:
         else 0.5 from a cold start or when the rotations turned by more than ``cold_turn``
         (mean geodesic angle, radians) since the warm iterate's round (``warm['R']``), 1e-2
         otherwise. A warm iterate near the boundary of cones that moved far only shortens the
-        first steps: on the 4 752-tet bench instance, the round after the rest-pose round
-        (mean turn 0.73 rad) took 24 iterations from 1e-2 and 18 from 0.5; the next one
-        (0.18 rad) 15 from 1e-2 and 18 from 0.5."""
+        first steps, so after a large turn the start is moved as far inside as a cold one."""
         if self.start_shift is not None:
             return self.start_shift
         if not warm_x:
@@ -641,8 +617,8 @@ class IPMSolver:
         asm = _Assembler(P, groups, Ain, N)
         all_free = len(free) == N
         # a start from an earlier iterate that has not converged in ``state_max_iter`` iterations
-        # is abandoned (and retried from x by :meth:`solve`): on the 64 680-tet bench round a
-        # start that kept none of the blocks' S and Y ran 37 s before it stalled
+        # is abandoned (and retried from x by :meth:`solve`), so that a start that stalls costs
+        # a bounded number of iterations
         max_iter = self.max_iter if state is None else min(self.max_iter, self.state_max_iter)
         for it in range(1, max_iter + 1):
             # residuals: r_x = P d + q + Gᵀy (G = −M_lin on blocks, Ain on rows), r_z = G d + s − h
@@ -688,7 +664,7 @@ class IPMSolver:
                 if lu is None:
                     # the factor of the previous solve is reused when the pattern is the same
                     # (the rounds of one Algorithm 2 run): its ordering and symbolic analysis
-                    # (METIS: 0.15 s at 17 010 tets, 0.6 s at 64 680) are not redone
+                    # (a large part of one factorization's cost with METIS) are not redone
                     old = self._factor
                     lu = old.refactor(Kf) if old is not None and old.same_pattern(Kf) else BorderedFactor(Kf)
                     self._factor = lu

@@ -72,8 +72,7 @@ def _jacobi(A, V, w, pairs, sweeps=30, abs_off=0.0, vectors=True):
     disjoint pairs of rows and columns, so they commute: their angles are computed together
     and applied in one pass over the rows and one over the columns, which keeps several
     independent square roots and divisions in flight (the cyclic ordering chains every
-    rotation on the previous one; 6×6 NT scalings of the 17 010-tet bench round, one
-    iteration's blocks: 19 ms against 31 ms on 2 threads, same eigenvalues to 1e-15). No
+    rotation on the previous one; faster on the 6×6 NT scalings, same eigenvalues to 1e-15). No
     LAPACK, no allocation beyond two small arrays. Stops when the squared off-diagonal sum
     (upper triangle) falls to 1e-30 of the diagonal's or to ``abs_off``, and returns that sum
     as last measured: an upper bound of the final one (every rotation lowers it), so λ(A)
@@ -203,8 +202,7 @@ def nt_scaling(S, Y, pairs):
     L_yᵀ L_s = U Λ Vᵀ (CVXOPT's construction), and G = Rinvᵀ Rinv = W_nt⁻¹. ok[i] is False
     where S_i or Y_i is not PD. ``pairs``: the Jacobi ordering (:func:`round_robin`) for sizes
     other than 3 and 6, which are compiled with their size and ordering as constants (the
-    loops unrolled: one iteration's 6×6 blocks of the 17 010-tet bench round in 16 ms against
-    25 ms with both given at run time, 2 threads)."""
+    loops unrolled, faster than with both given at run time)."""
     k, p, _ = S.shape
     Rinv = np.zeros((k, p, p))
     lam = np.ones((k, p))

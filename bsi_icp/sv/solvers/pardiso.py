@@ -16,10 +16,9 @@ The library is the ``mkl`` wheel's ``libmkl_rt`` (extra ``mkl``), found under ``
 its first call, so that it shares the runtime and its two threads with numba's kernels and
 CHOLMOD rather than start a second OpenMP runtime that would spin beside them.
 
-Why PARDISO (measured on this 2-core machine, the captured Newton matrix of a 17 010-tet cold
-round, N = 10 801): a numerical factorization takes 0.080-0.088 s against CHOLMOD's 0.12-0.13 s
-on OpenBLAS; a whole cold round of the interior point 4.05-4.84 s against 5.73-6.71 s, three
-alternating runs each, the same 20 iterations and objective (``docs/solver.md``).
+Why PARDISO: its numerical factorization, and so a cold interior-point round, is faster than
+CHOLMOD's on OpenBLAS with the same iterations and objective (docs/benchmarks.md,
+"Factorization").
 """
 
 from __future__ import annotations
@@ -95,8 +94,8 @@ def _iparm() -> np.ndarray:
     """PARDISO's 64 integer parameters (all given, iparm[0] = 1)."""
     ip = np.zeros(64, dtype=np.int32)
     ip[0] = 1     # every value below is supplied
-    ip[1] = 3     # METIS nested dissection, its OpenMP version (17k: analysis 0.17 s against 0.23 s
-                  # for the serial one); PardisoFactor's ``ordering`` may pick AMD (0) instead
+    ip[1] = 3     # METIS nested dissection, its OpenMP version (a faster analysis than the serial
+                  # one); PardisoFactor's ``ordering`` may pick AMD (0) instead
     ip[7] = 0     # no iterative refinement (the interior point solves to its own tolerance)
     ip[9] = 13    # pivot perturbation 1e-13 (not used for mtype 2)
     ip[17] = -1   # report the factor's nonzeros in iparm[17]

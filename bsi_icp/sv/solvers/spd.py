@@ -9,10 +9,8 @@ being the default (``BSI_ICP_SPD`` = pardiso, cholmod or superlu picks one):
   (extra ``fast``);
 - ``superlu``: scipy's SuperLU in symmetric mode, always there.
 
-Each analyses the pattern once (fill-reducing ordering, supernodes) and refactors the values.
-On a 17 010-tet cage (10 800 unknowns, 4.9-5.0 M nonzeros in L with METIS) one refactorization
-takes 0.08 s with PARDISO, 0.12-0.15 s with CHOLMOD and 0.9 s with SuperLU on this 2-core
-machine; at 64 680 tets 0.75 s and 1.1 s (PARDISO, CHOLMOD).
+Each analyses the pattern once (fill-reducing ordering, supernodes) and refactors the values;
+PARDISO is the fastest of the three (docs/benchmarks.md, "Factorization").
 
     f = SPDFactor(K)          # analyse and factor
     f.refactor(K2)            # same pattern, new values
@@ -20,9 +18,7 @@ machine; at 64 680 tets 0.75 s and 1.1 s (PARDISO, CHOLMOD).
 
 CHOLMOD reads only the lower triangle of K (scikit-sparse hands it over as symmetric, lower
 stored); ``SPDFactor(tril(K), lower=True)`` takes just that triangle, which halves what the
-caller assembles and spares the copy CHOLMOD otherwise makes of the full matrix (17 010 tets:
-a refactorization took 129-136 ms on the lower triangle against 141-157 ms on the full
-matrix). SuperLU is given the full matrix rebuilt from the triangle.
+caller assembles and spares the copy CHOLMOD otherwise makes of the full matrix. SuperLU is given the full matrix rebuilt from the triangle.
 """
 
 from __future__ import annotations
@@ -36,13 +32,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 # OpenBLAS's worker threads (CHOLMOD's BLAS) busy-wait 2^28 cycles (~0.1 s) after each call
-# before sleeping. The interior point runs its compiled block kernels right after each
-# factorization, on the same two cores, and the spinning threads halved their speed (17 010
-# tets: the predictor's kernels took 2-3× as long as the corrector's). 2^22 cycles (~2 ms)
-# keeps the threads awake between the factorization's own BLAS calls: a cold 17 010-tet round
-# took 7.5-7.7 s against 8.2-8.6 s (3 runs each; 2^20: 8.2 s, 2^24: 7.9 s; 2^4 slowed the
-# factorization itself by half). Read once, when CHOLMOD's OpenBLAS is loaded (the import
-# below); a value set by the user is kept.
+# before sleeping, and so slow the interior point's compiled block kernels that run right after
+# each factorization on the same cores; 2^22 cycles (~2 ms) still keeps them awake between the
+# factorization's own BLAS calls (docs/solver.md, "Factorization backends"). Read once, when
+# CHOLMOD's OpenBLAS is loaded (the import below); a value set by the user is kept.
 os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "22")
 
 try:  # optional: the extra ``fast`` (needs SuiteSparse's CHOLMOD; see scripts/setup_system.sh)
@@ -102,16 +95,10 @@ class SPDFactor:
 
     ``backend``: "pardiso", "cholmod", "superlu" or None (:func:`default_backend`).
     ``ordering``: the fill-reducing ordering ("metis" or "amd"; CHOLMOD takes its other names
-    too). None takes, with PARDISO, METIS from ``PARDISO_METIS_MIN`` unknowns up and AMD below:
-    on the human registration's Newton matrices (2 911 unknowns, an irregular cage) AMD's L has
-    0.79 M nonzeros against 0.97 M, its analysis takes 34 ms against 40 ms and a
-    refactorization 11-16 ms against 16 ms; on the bench's regular cages the two tie at 3 382 and
-    5 569 unknowns and METIS wins at 10 801 (80 against 88 ms, `/tmp/w12/ordsizes.py`). With
-    CHOLMOD, None takes METIS (nested dissection) from ``METIS_MIN`` unknowns up
-    and AMD below. Measured on the interior point's reduced matrices (one refactorization, 2
-    cores): 17 010 tets (N = 10 800) L 5.0 M nonzeros and 0.15 s with METIS against 5.5 M and
-    0.21 s with AMD; 64 680 tets (N = 37 800) 32 M and 0.95 s against 45.5 M and 1.7 s; METIS's
-    analysis costs 0.15 s and 0.63 s there, once per pattern. At 756 tets both take 4 ms."""
+    too). None takes METIS (nested dissection) from ``PARDISO_METIS_MIN`` unknowns up with
+    PARDISO and from ``METIS_MIN`` up with CHOLMOD, and AMD below: AMD fills less on the small
+    irregular cages of registrations, METIS on the large regular ones (docs/solver.md,
+    "Factorization backends")."""
 
     METIS_MIN = 2000
     PARDISO_METIS_MIN = 5000
