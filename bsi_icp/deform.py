@@ -227,12 +227,41 @@ def handle_targets(V: np.ndarray, handles: list[Handle]) -> tuple[np.ndarray, np
 # ---------------------------------------------------------------------------------- run
 def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=None,
            keep_on_interrupt: bool = False) -> dict:
-    """Run one deformation; returns a dict with mesh, U, per-tet metrics, summary, history.
+    """Deform a tet mesh so that its handles reach their targets (paper §6.1).
 
-    ``solver`` (an object with ``solve(problem, warm=None)``) overrides ``cfg.solver``.
-    ``keep_on_interrupt``: a Ctrl-C after the first accepted round (eqc: the first outer
-    iteration) returns the map reached so far, measured like a finished one, with
-    ``metrics['interrupted']`` True (the CLI writes it and exits 130); otherwise it propagates.
+    With U (n, 3) the deformed vertices and A_j the Jacobian of tet j, Algorithm 2 minimizes
+
+        E(U) (+ Σ_i w ‖u_i − p_i‖² for soft handles)   s.t.   A_j ∈ space(k) for every tet,
+        u_i = p_i for hard handles,
+
+    with E the energy of ``cfg.energy`` (arap, aaap, dirichlet, lscm, l1cm) and the space of
+    ``cfg.space`` (bi: 1/k ≤ σ ≤ k; bsi: s/k ≤ σ ≤ s·k; bcd: σmax ≤ k σmin), one convex step
+    problem per round. ``energy: eqc`` instead runs the τ-loop of eq. (15),
+    min τ s.t. σmax ≤ k σmin + τ, lowering k until the measured maximum stops decreasing.
+
+    Parameters
+    ----------
+    cfg : DeformConfig
+        The validated configuration (docs/deformation.md, "Config reference").
+    base : Path, optional
+        Folder that relative mesh paths are also tried in (the config file's folder).
+    progress : callable, optional
+        Called with each round's history entry (eqc: each outer iteration's).
+    solver : object, optional
+        A backend with ``solve(problem, warm=None)``; overrides ``cfg.solver``.
+    keep_on_interrupt : bool
+        A Ctrl-C after the first accepted round (eqc: the first outer iteration) returns the
+        map reached so far, measured like a finished one, with ``metrics['interrupted']``
+        True; otherwise the KeyboardInterrupt propagates.
+
+    Returns
+    -------
+    dict
+        ``mesh`` the rest :class:`TetMesh` (n vertices, m tets); ``U (n, 3)`` the deformed
+        vertices; ``per_tet`` the per-tet arrays ``(m,)`` of :func:`bsi_icp.metrics.tet_distortion`;
+        ``metrics`` the summary (docs/metrics.md; plus ``handle_residual`` max_i |u_i − p_i|,
+        ``certificate``, ``conformal_spread`` p95 − p5, rounds, seconds); ``history`` one entry
+        per round (eqc: per outer iteration).
     """
     t0 = time.perf_counter()
     mesh = load_mesh(cfg.mesh, base)

@@ -18,14 +18,39 @@ import numpy as np
 
 
 def singular_values(A: np.ndarray) -> np.ndarray:
-    """Singular values, descending, of ``A (m, d, d)`` or ``(m, 3, 2)``: ``(m, k)``."""
+    """Singular values σ_1 ≥ … ≥ σ_k of each Jacobian.
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, d, d) or (m, 3, 2)
+        Per-element Jacobians.
+
+    Returns
+    -------
+    ndarray, shape (m, k)
+        Descending singular values, k = min of the last two dimensions.
+    """
     return np.linalg.svd(A, compute_uv=False)
 
 
 def tet_distortion(A: np.ndarray, scale: float | None = None) -> dict[str, np.ndarray]:
-    """Per-tet σmin, σmax, det, isometric/scaled/conformal distortion and flipped, ``(m,)`` each.
+    """Per-tet distortions of the Jacobians A_j with singular values σ1 ≥ σ2 ≥ σ3.
 
-    Flipped tets (det ≤ 0) get infinite isometric and conformal distortion.
+    isometric max(σ1, 1/σ3), scaled isometric max(σ1/s, s/σ3), conformal σ1/σ3, flipped
+    det A_j ≤ 0; a flipped tet gets infinite distortions (docs/metrics.md).
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, 3, 3)
+        Jacobians, rest to deformed.
+    scale : float, optional
+        The global scale s of the scaled isometric distortion (None: 1).
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (m,)
+        ``sigma_min`` σ3, ``sigma_max`` σ1, ``det``, ``isometric``, ``scaled_isometric``,
+        ``conformal`` (float) and ``flipped`` (int8, 1 where det ≤ 0).
     """
     A = np.asarray(A, dtype=float)
     sig = singular_values(A)
@@ -47,14 +72,42 @@ def tet_distortion(A: np.ndarray, scale: float | None = None) -> dict[str, np.nd
 
 
 def volume_scale(rest_volume: float, deformed_volume: float) -> float:
-    """(|Φ(M)| / |M|)^(1/3): the global scale of methods that have none of their own."""
+    """The global scale s = (|Φ(M)| / |M|)^(1/3) of methods that have none of their own.
+
+    Parameters
+    ----------
+    rest_volume : float
+        |M|, the rest volume.
+    deformed_volume : float
+        |Φ(M)| = Σ_j |t_j| det A_j (floored at 1e-300).
+
+    Returns
+    -------
+    float
+        s.
+    """
     return float(np.cbrt(max(deformed_volume, 1e-300) / rest_volume))
 
 
 def summarize(per: dict[str, np.ndarray], weights: np.ndarray) -> dict[str, float]:
-    """Volume-weighted means and maxima of the per-element distortions, and the flip count.
+    """Weighted means and maxima of the per-element distortions, and the flip count.
 
-    A mean over elements with infinite distortion (flips) is taken over the unflipped ones.
+    For d ∈ {isometric, scaled_isometric, conformal}: ``d_max`` = max_j d_j over all elements and
+    ``d_mean`` = Σ w_j d_j / Σ w_j over the unflipped ones (docs/metrics.md, "Summaries").
+
+    Parameters
+    ----------
+    per : dict of str to ndarray, each shape (m,)
+        The output of :func:`tet_distortion` or :func:`triangle_distortion`.
+    weights : ndarray, shape (m,)
+        Element weights (normalized rest volumes or areas).
+
+    Returns
+    -------
+    dict of str to float
+        ``isometric_max``, ``isometric_mean``, ``scaled_isometric_max``/``_mean``,
+        ``conformal_max``/``_mean``, ``sigma_min``, ``sigma_max``, ``min_det`` and ``flipped``
+        (int, the count).
     """
     w = np.asarray(weights, dtype=float)
     out = {}
@@ -72,8 +125,24 @@ def summarize(per: dict[str, np.ndarray], weights: np.ndarray) -> dict[str, floa
 
 
 def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """3×2 Jacobians of the affine maps from rest triangles (in their own orthonormal frame)
-    to deformed ones, ``(f, 3, 2)``."""
+    """3×2 Jacobians of the affine maps from rest triangles to deformed ones.
+
+    Each rest triangle is expressed in its own orthonormal frame (e1 along its first edge,
+    e2 = n × e1); with D (2×2) its edges in that frame and E (3×2) the deformed edges,
+    A_f = E D⁻¹.
+
+    Parameters
+    ----------
+    V0, V1 : ndarray, shape (n, 3)
+        Rest and deformed vertices.
+    F : ndarray, shape (f, 3)
+        Triangles.
+
+    Returns
+    -------
+    ndarray, shape (f, 3, 2)
+        The Jacobians A_f.
+    """
     P0, P1 = V0[F], V1[F]
     e1, e2 = P0[:, 1] - P0[:, 0], P0[:, 2] - P0[:, 0]
     x = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
@@ -86,17 +155,46 @@ def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndar
 
 
 def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Normal reversals ``(f,)`` bool: the deformed normal n1 of a triangle against its rest
-    normal n0, flipped when n0·n1 ≤ 0 (the flip count of :func:`triangle_distortion`, without
-    its Jacobians and singular values)."""
+    """Normal reversals: a triangle is flipped when n0 · n1 ≤ 0, n = (v1 − v0) × (v2 − v0) at
+    rest (n0) and deformed (n1); the flip count of :func:`triangle_distortion` without its
+    Jacobians and singular values.
+
+    Parameters
+    ----------
+    V0, V1 : ndarray, shape (n, 3)
+        Rest and deformed vertices.
+    F : ndarray, shape (f, 3)
+        Triangles.
+
+    Returns
+    -------
+    ndarray of bool, shape (f,)
+        True where the normal reversed.
+    """
     n0 = np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]])
     n1 = np.cross(V1[F[:, 1]] - V1[F[:, 0]], V1[F[:, 2]] - V1[F[:, 0]])
     return np.sum(n0 * n1, axis=1) <= 0
 
 
 def triangle_distortion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, scale: float | None = None) -> dict:
-    """Per-triangle distortions as :func:`tet_distortion` in 2D; flipped = normal reversal
-    relative to the rest normal (dot product ≤ 0, :func:`triangle_flips`)."""
+    """Per-triangle distortions as :func:`tet_distortion`, in 2D: from the two singular values
+    σ1 ≥ σ2 of each 3×2 Jacobian (:func:`triangle_jacobians`); flipped = normal reversal
+    (:func:`triangle_flips`), with infinite distortions.
+
+    Parameters
+    ----------
+    V0, V1 : ndarray, shape (n, 3)
+        Rest and deformed vertices.
+    F : ndarray, shape (f, 3)
+        Triangles.
+    scale : float, optional
+        The global scale s (None: 1).
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (f,)
+        The keys of :func:`tet_distortion`; ``det`` is σ1σ2, or −1 for a flipped triangle.
+    """
     A = triangle_jacobians(V0, V1, F)
     sig = singular_values(A)
     smax, smin = sig[:, 0], sig[:, 1]
@@ -113,11 +211,36 @@ def triangle_distortion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, scale: fl
 
 
 def bbox_diagonal(V: np.ndarray) -> float:
+    """Length ‖max_i v_i − min_i v_i‖ of the diagonal of the axis-aligned bounding box.
+
+    Parameters
+    ----------
+    V : ndarray, shape (n, 3)
+        Points.
+
+    Returns
+    -------
+    float
+        The diagonal's length, the unit of every fit and ground-truth error.
+    """
     return float(np.linalg.norm(np.ptp(np.asarray(V, dtype=float), axis=0)))
 
 
 def ground_truth_error(deformed: np.ndarray, target: np.ndarray) -> dict[str, float]:
-    """|Φ(s_i) − t_i| over the target's bbox diagonal: mean, median, p95, max."""
+    """Ground-truth error e_i = |Φ(s_i) − t_i| / diag(T) of corresponding points.
+
+    Parameters
+    ----------
+    deformed : ndarray, shape (n, 3)
+        The deformed source points Φ(s_i).
+    target : ndarray, shape (n, 3)
+        Their true positions t_i (the diagonal is taken over these).
+
+    Returns
+    -------
+    dict of str to float
+        ``gt_mean``, ``gt_median``, ``gt_p95`` (95th percentile) and ``gt_max`` of e.
+    """
     d = np.linalg.norm(np.asarray(deformed) - np.asarray(target), axis=1) / bbox_diagonal(target)
     return {"gt_mean": float(d.mean()), "gt_median": float(np.median(d)),
             "gt_p95": float(np.percentile(d, 95)), "gt_max": float(d.max())}

@@ -206,8 +206,42 @@ def _check_n(n) -> int:
 
 def geodesic(Ga: np.ndarray, Gb: np.ndarray, n: int, *, solver="clarabel",
              max_rounds: int = MAX_ROUNDS, eps: float = EPS) -> GeodesicResult:
-    """Discrete SO(3) geodesic from ``Ga`` to ``Gb`` (3×3 rotations) with ``n`` segments, eq. (21).
+    """Discrete SO(3) geodesic from ``Ga`` to ``Gb`` with ``n`` segments (paper eq. 21):
 
+        minimize  f(Υ) = n Σ_{i=0}^{n-1} ‖R_{i+1} − R_i‖²_F
+        over      R_1, …, R_{n-1}  (3×3),   R_0 = Ga, R_n = Gb,
+        s.t.      σmin(R_i) ≥ 1,
+
+    by Algorithm 2. The minimizer lies on SO(3) and matches the geodesic Ga exp(t log(GaᵀGb))
+    at t_i = i/n with constant speed.
+
+    Parameters
+    ----------
+    Ga, Gb : ndarray, shape (3, 3)
+        The end rotations (in SO(3) within ``SO3_TOL``, not antipodal).
+    n : int
+        Number of segments, ≥ 1.
+    solver : str or object
+        A backend name for :func:`bsi_icp.sv.solvers.get_solver`, or an object with
+        ``solve(problem, warm=None)``.
+    max_rounds : int
+        Most Algorithm 2 rounds.
+    eps : float
+        Algorithm 2 stops when no matrix changes by more than this (Frobenius).
+
+    Returns
+    -------
+    GeodesicResult
+        ``curve (n+1, 3, 3)`` as optimized, ``rotations (n+1, 3, 3)`` its closest rotations,
+        ``t (n+1,)``, the energy f, ``so3_error`` and the rounds taken.
+
+    Raises
+    ------
+    InputError
+        Non-rotations, n < 1, or antipodal ends (dist > π − ANTIPODAL_TOL).
+
+    Notes
+    -----
     Algorithm 2 starts from the linear interpolant R_i = (1 − t_i) Ga + t_i Gb. Its polar
     factors lie on the geodesic (for Ga = I they rotate about the axis of Gb), so every first
     round is feasible and phase I is never needed; near dist = π the interpolant is nearly
@@ -296,10 +330,47 @@ def _check_not_antipodal(R: np.ndarray, kept: np.ndarray) -> None:
 def karcher_mean(rotations: np.ndarray, weights: np.ndarray | None = None, n: int = 8, *,
                  solver="clarabel", max_rounds: int = MAX_ROUNDS, eps: float = EPS,
                  tol: float = SO3_TOL) -> KarcherResult:
-    """Approximate weighted Karcher mean of ``rotations (k, 3, 3)`` with ``weights (k,)`` (eq. 22).
+    """Approximate weighted Karcher mean of rotations R^1 … R^k (paper eq. 22):
 
-    Weights are normalized to sum to one (None: equal); rotations with zero weight are
-    dropped. Initialization as in the paper: (22) with n = 1 from the Euclidean centroid
+        minimize  Σ_j w_j f(Υ^j),   f(Υ) = n Σ_i ‖R_{i+1} − R_i‖²_F,
+        over      the mean R and the interior matrices of k curves Υ^j = [R^j, …, R],
+        s.t.      σmin ≥ 1 for every free matrix,
+
+    so that f(Υ^j) ≈ dist(R^j, R)² and R ≈ argmin_R Σ_j w_j dist(R, R^j)² (eq. 18).
+
+    Parameters
+    ----------
+    rotations : ndarray, shape (k, 3, 3)
+        The rotations, each in SO(3) within ``tol``.
+    weights : ndarray, shape (k,), optional
+        Non-negative weights, normalized to sum to one (None: equal); rotations with zero
+        weight are dropped.
+    n : int
+        Segments per curve, ≥ 1; the error to the Riemannian mean falls as about 1/n².
+    solver : str or object
+        A backend name for :func:`bsi_icp.sv.solvers.get_solver`, or an object with
+        ``solve(problem, warm=None)``.
+    max_rounds, eps : int, float
+        Algorithm 2's round limit and its stopping threshold on the change of a matrix.
+    tol : float
+        SO(3) membership tolerance of the inputs, on ‖RᵀR − I‖_F.
+
+    Returns
+    -------
+    KarcherResult
+        ``mean (3, 3)`` in SO(3), ``raw_mean (3, 3)``, ``curves (k', n+1, 3, 3)`` and
+        ``weights (k',)`` of the k' kept rotations, ``kept (k',)`` their input indices, the
+        energy, ``so3_error``, ``radius`` (max dist(mean, R^j); ``unique`` when < π/2) and the
+        rounds of each stage.
+
+    Raises
+    ------
+    InputError
+        Non-rotations, negative, non-finite or all-zero weights, or an antipodal pair.
+
+    Notes
+    -----
+    Initialization as in the paper: (22) with n = 1 from the Euclidean centroid
     Σ w_j R^j, then each geodesic R^j -> R by (21) with n segments from its linear interpolant
     (all k at once, R fixed), then (22) jointly. Returns SO(3) matrices (see KarcherResult).
     """

@@ -141,7 +141,33 @@ def _validate(path: Path, V: np.ndarray, F: np.ndarray) -> None:
 
 
 def load_surface(path, allow_point_cloud: bool = True, repair: bool = True) -> Surface:
-    """Read, validate and (when needed) repair a surface or point cloud. See the module doc."""
+    """Read, validate and (when needed) repair a surface or point cloud.
+
+    Parameters
+    ----------
+    path : str or Path
+        A surface file (``.ply``, ``.obj``, ``.off``, ``.stl``, ``.vtk``, ``.vtu``; polygons are
+        fan triangulated) or a point cloud (``.xyz``, or any of those formats without faces).
+    allow_point_cloud : bool
+        Accept a file without faces; False makes it a :class:`MeshError`.
+    repair : bool
+        Repair with pymeshlab what needs it (duplicate vertices and faces, zero-area faces,
+        non-manifold edges, unreferenced vertices). A mesh that needs none is returned exactly
+        as stored, vertex order included.
+
+    Returns
+    -------
+    Surface
+        ``V (n, 3) float64``, ``F (m, 3) int64`` (``(0, 3)`` for a point cloud), the repairs
+        made, and ``vertex_map (n,)``, the file index of each vertex.
+
+    Raises
+    ------
+    InputError, MeshError
+        A missing file or unknown format; an unreadable or empty mesh, NaN or infinite
+        coordinates, faces indexing past the vertices, volume cells only; the message names
+        the file.
+    """
     path = _check_path(path, SURFACE_FORMATS, "surface")
     fmt = SURFACE_FORMATS[path.suffix.lower()]
     if fmt == "xyz":

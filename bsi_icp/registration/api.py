@@ -80,15 +80,49 @@ def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
 
 def register(source, target, config=None, ground_truth=None, seed: int | None = None,
              progress: bool | Callable[[dict], None] = False, keep_on_interrupt: bool = False) -> RegistrationResult:
-    """Register ``source`` onto ``target`` (paths, Surfaces or (V, F) tuples).
+    """Register ``source`` S onto ``target`` T by a cage map Φ (paper §6.2).
 
-    ``ground_truth``: None, ``'same-connectivity'`` (vertex i ↔ vertex i) or a path to a
-    surface with the source's connectivity in the target's frame. Returns a
-    :class:`RegistrationResult` whose metrics are measured on the output (docs/metrics.md).
-    ``keep_on_interrupt``: a Ctrl-C during the ICP loop, after its first iteration, returns the
-    result of the last completed iteration, measured and certified like a finished one, with
-    ``metrics['interrupted_at']`` the iteration it stopped (the CLI writes it, then exits 130);
-    otherwise the KeyboardInterrupt propagates.
+    After a similarity alignment, the source's surface points are Φ(S) = W U with U the
+    deformed cage vertices. Each ICP iteration n matches Φ(S) and T both ways and takes a step:
+
+    - bsi: minimize λ_f f_fit(U) + λ_s aaap(U) subject to max(σ1/s, s/σ3) ≤ k⁽ⁿ⁾ on every cage
+      tet, k⁽ⁿ⁾ = 1 + nΔ up to ``k_max``;
+    - baseline: minimize λ_f f_fit + λ_s aaap + λ_r⁽ⁿ⁾ arap with λ_r decaying by δ_r.
+
+    Parameters
+    ----------
+    source : str, Path, Surface or tuple
+        The source triangle mesh: a file, a loaded :class:`~bsi_icp.mesh.io.Surface`, or
+        ``(V (n, 3), F (f, 3))``.
+    target : str, Path, Surface or tuple
+        The target: a triangle mesh or a point cloud, in the same forms (``F`` may be empty).
+    config : dict or RegistrationConfig, optional
+        The parameters (docs/registration.md, "Parameters"); None takes the defaults.
+    ground_truth : None, 'same-connectivity', str or Path
+        ``'same-connectivity'``: vertex i of S corresponds to vertex i of T; a path: a surface
+        with one point per source vertex, in the target's frame; None: no ground-truth error.
+    seed : int, optional
+        Overrides ``config.seed``.
+    progress : bool or callable
+        True: a tqdm bar; a callable: called with each ICP iteration's history entry.
+    keep_on_interrupt : bool
+        A Ctrl-C during the ICP loop, after its first iteration, returns the result of the
+        last completed iteration, measured and certified like a finished one, with
+        ``metrics['interrupted_at']`` the iteration it stopped; otherwise the
+        KeyboardInterrupt propagates.
+
+    Returns
+    -------
+    RegistrationResult
+        ``deformed_V (n, 3)`` (the source's connectivity, in the target's frame), the rest and
+        deformed cage ``cage_V, cage_U (n_c, 3)`` with ``cage_T (m, 4)``, ``alignment (4, 4)``,
+        ``metrics`` measured on the output (docs/metrics.md), ``history``, ``timings`` and
+        ``per_tet`` arrays ``(m,)``; ``save(folder)`` writes the outputs.
+
+    Raises
+    ------
+    InputError, MeshError, ConfigError
+        Bad inputs or configuration, with a one-line message naming the file or field.
     """
     from ..mesh import embedding, hks as hks_mod
     from . import align as align_mod, correspondences as corr_mod

@@ -17,7 +17,29 @@ BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct", "ipm")
 
 
 def get_solver(name: str = "clarabel", **options):
-    """A solver object by name; ``cvxpy:SOLVER`` picks cvxpy's conic solver."""
+    """A backend for :class:`~bsi_icp.sv.step.StepProblem`, by name (docs/solver.md).
+
+    Parameters
+    ----------
+    name : str
+        ``active``, ``ipm``, ``clarabel``, ``admm``, ``direct``, ``cvxpy``; ``cvxpy:SOLVER`` picks
+        cvxpy's conic solver (``cvxpy:SCS``), ``active:NAME`` the backend inside the working set
+        (``active:clarabel``).
+    **options
+        Keyword arguments of the backend's constructor.
+
+    Returns
+    -------
+    object
+        A solver with ``solve(problem, warm=None) -> StepResult``: the minimizer ``x (N,)`` of
+        ½xᵀPx + qᵀx over the problem's constraints and block bounds, its objective, status and
+        ``info`` (iterations, certificate).
+
+    Raises
+    ------
+    ConfigError
+        An unknown name.
+    """
     base, _, sub = name.partition(":")
     if base == "clarabel":
         from .clarabel import ClarabelSolver
