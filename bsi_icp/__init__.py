@@ -25,6 +25,10 @@ def __getattr__(name):
         from .registration.api import register
 
         return register
+    if name == "load":
+        from .registration.saved import load
+
+        return load
     if name == "RegistrationResult":
         from .registration.result import RegistrationResult
 

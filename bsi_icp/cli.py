@@ -1,4 +1,4 @@
-"""Command line: ``bsi-icp register | deform | demo | sweep | results | report | rotations``.
+"""Command line: ``bsi-icp register | apply | deform | demo | sweep | results | report | rotations``.
 
 Errors caused by input print one line ``error: …`` and exit with code 2; internal errors exit 1.
 """
@@ -61,7 +61,7 @@ def _optional(module: str):
 
 
 def _register_commands():
-    for name in ("bsi_icp.commands.register", "bsi_icp.commands.sweep"):
+    for name in ("bsi_icp.commands.register", "bsi_icp.commands.apply", "bsi_icp.commands.sweep"):
         mod = _optional(name)
         if mod is not None and hasattr(mod, "attach"):
             mod.attach(app)

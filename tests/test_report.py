@@ -99,7 +99,10 @@ def test_report_from_real_runs(tmp_path):
     text = out.read_text()
     assert "Pair a2-&gt;a1: isometric distortion of every element, snap vs snap_half." in text
     assert "No run has a saved deformed mesh" not in text
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 5   # fig6, distribution, 2 renders, timings
+    # fig6, distribution, 2 renders and 2 distance maps, timings
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 7
+    for p in ("a1-&gt;a2", "a2-&gt;a1"):
+        assert f"{p}: deformed source per method, coloured by the distance of each vertex to the target" in text
 
 
 def _rotation(axis, angle) -> np.ndarray:

@@ -255,8 +255,10 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def save_surface(path, V: np.ndarray, F: np.ndarray | None = None) -> Path:
-    """Write ``V (n, 3)``, ``F (m, 3)`` in the format the suffix names (atomic)."""
+def save_surface(path, V: np.ndarray, F: np.ndarray | None = None, point_data: dict | None = None) -> Path:
+    """Write ``V (n, 3)``, ``F (m, 3)`` in the format the suffix names (atomic). ``point_data``
+    ``name -> (n,)``: per-vertex fields, written by PLY (vertex properties) and VTK/VTU (point
+    data); the other formats cannot hold them and leave them out."""
     import meshio
 
     path = Path(path)
@@ -273,7 +275,11 @@ def save_surface(path, V: np.ndarray, F: np.ndarray | None = None) -> Path:
     if fmt == "ply":  # PLY stores 32-bit indices
         F = F.astype(np.int32)
     cells = [("triangle", F)] if len(F) else ([("vertex", np.arange(len(V))[:, None])] if fmt in ("vtk", "vtu") else [])
-    mesh = meshio.Mesh(V, cells)
+    pd = {k: np.asarray(v) for k, v in (point_data or {}).items()} if fmt in ("ply", "vtk", "vtu") else {}
+    for k, v in pd.items():
+        if v.shape != (len(V),):
+            raise InputError(f"point_data '{k}' has shape {v.shape} for {len(V)} vertices")
+    mesh = meshio.Mesh(V, cells, point_data=pd)
     if fmt == "stl" and not len(F):
         raise InputError(f"{path}: STL cannot store a point cloud; use .ply or .xyz")
 

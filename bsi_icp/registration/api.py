@@ -160,6 +160,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     plain = corr_mod.CorrespondenceOptions(hks_weights=False, reject_distance=None, max_angle=None)
     final = corr_mod.correspondences(deformed, S.F, T.V, TF, scene, options=plain)
     summary["fit_rms"] = float(final.stats["rms_distance"]) / diag
+    from .vertex_maps import vertex_maps
+
+    per_vertex = vertex_maps(SV, deformed, cage.V, cage.T, per["scaled_isometric"], scene)
     summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
     summary["scale"] = float(scale if scale is not None else vol_scale)
     summary["k_final"] = float(state.k) if cfg.method == "bsi" else None
@@ -183,7 +186,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         method=cfg.method, source_V=S.V, source_F=S.F, target_V=T.V, target_F=T.F, deformed_V=deformed,
         cage_V=cage.V, cage_U=state.U, cage_T=cage.T, alignment=al.matrix, scale=summary["scale"],
         metrics=summary, history=state.history, timings=timings,
-        config=cfg.model_dump(mode="json"), per_tet=per_tet, correspondences=corr_arrays,
+        config=cfg.model_dump(mode="json"), per_tet=per_tet, per_vertex=per_vertex, correspondences=corr_arrays,
         source_path=S.path if isinstance(source, (str, Path)) else None,
         target_path=T.path if isinstance(target, (str, Path)) else None)
 

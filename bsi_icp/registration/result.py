@@ -36,13 +36,16 @@ class RegistrationResult:
     timings: dict
     config: dict
     per_tet: dict = field(default_factory=dict)
+    per_vertex: dict = field(default_factory=dict)   # registration.vertex_maps: name -> (n_S,)
     correspondences: dict = field(default_factory=dict)
     source_path: Path | None = None
     target_path: Path | None = None
 
     def save(self, out: str | Path) -> Path:
-        """Write deformed source (input format), cage_rest.vtu, cage_deformed.vtu, cage_source.vtu,
-        correspondences.npz, metrics.json, history.json, config.yaml into ``out``."""
+        """Write deformed source (input format; with ``per_vertex`` also ``*_deformed_maps.ply``
+        and ``.vtu``, the maps as vertex properties / point data), cage_rest.vtu,
+        cage_deformed.vtu, cage_source.vtu, correspondences.npz, metrics.json, history.json,
+        config.yaml and registration.json (the alignment and the paths; docs/outputs.md)."""
         from ..mesh.io import save_surface
 
         out = output_dir(out)
@@ -50,7 +53,15 @@ class RegistrationResult:
         if suffix in (".xyz", ".vtu", ".vtk"):
             suffix = ".ply"
         stem = self.source_path.stem if self.source_path is not None else "source"
-        save_surface(out / f"{stem}_deformed{suffix}", self.deformed_V, self.source_F)
+        deformed_name = f"{stem}_deformed{suffix}"
+        save_surface(out / deformed_name, self.deformed_V, self.source_F)
+        maps = None
+        if self.per_vertex:  # the deformed source with its per-vertex maps (ParaView, MeshLab)
+            maps = f"{stem}_deformed_maps"
+            pv = {k: np.asarray(v) for k, v in self.per_vertex.items()}
+            # MeshLab colours by the PLY property "quality": the distance to the target
+            save_surface(out / f"{maps}.ply", self.deformed_V, self.source_F, {**pv, "quality": pv["distance"]})
+            save_surface(out / f"{maps}.vtu", self.deformed_V, self.source_F, pv)
         write_tetmesh(out / "cage_rest.vtu", self.cage_V, self.cage_T)
         # the cage in the source's own frame: ``cage_file`` of a later run reuses it exactly
         Minv = np.linalg.inv(np.asarray(self.alignment, dtype=float))
@@ -66,4 +77,27 @@ class RegistrationResult:
         write_json(out / "metrics.json", {**self.metrics, "timings": self.timings})
         write_json(out / "history.json", self.history)
         write_yaml(out / "config.yaml", self.config)
+        from .saved import manifest
+
+        # last: its presence marks a complete registration folder (``bsi_icp.load``)
+        write_json(out / "registration.json", manifest(self, deformed_name, maps))
         return out
+
+    @property
+    def cage_map(self):
+        """The map source frame → target frame (alignment, then the cage map), a
+        :class:`~bsi_icp.registration.transfer.CageMap`; its ``forward``/``backward`` also
+        flag the points outside the cage."""
+        from .transfer import CageMap
+
+        return CageMap(self.cage_V, self.cage_U, self.cage_T, self.alignment)
+
+    def transform(self, P, outside: str = "error") -> np.ndarray:
+        """Source-frame points ``P (n, 3)`` mapped to the target frame ``(n, 3)``.
+        ``outside``: error | extrapolate | mls (registration.transfer)."""
+        return self.cage_map.forward(P, outside).points
+
+    def inverse(self, Q, outside: str = "error") -> np.ndarray:
+        """Target-frame points ``Q (n, 3)`` mapped back to the source frame, exactly tet by tet.
+        ``outside``: error | extrapolate."""
+        return self.cage_map.backward(Q, outside).points

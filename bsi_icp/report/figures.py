@@ -8,6 +8,8 @@
   (the paper's section 6.1 inset), histogram on a log axis.
 - :func:`renders`: source, deformed source(s) and target, the deformed ones coloured by
   per-triangle isometric distortion max(σ1, 1/σ2) of the surface map.
+- :func:`distance_renders`: each deformed source coloured by its distance to the target
+  (per vertex, over the target's bounding-box diagonal; a triangle shows its vertices' mean).
 - :func:`timings`: mean seconds per stage and method, stacked bars.
 """
 
@@ -164,6 +166,28 @@ def renders(pair: str, S, F, T, G, deformed: dict[str, np.ndarray], vmax: Option
     _surface(ax, T, G, title=f"target ({pair.split('->')[-1]})")
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="triangle isometric distortion (red: flipped)")
+    return png(fig)
+
+
+def distance_renders(pair: str, F, T, G, deformed: dict[str, np.ndarray], vmax: Optional[float] = None) -> bytes:
+    """One row: each deformed source coloured by the distance of its vertices to the target
+    surface ``(T, G)`` (its points when ``G`` is empty) over the target's diagonal."""
+    from bsi_icp.mesh.closest import SurfaceIndex
+
+    index = SurfaceIndex(T, G if len(G) else None)
+    diag = float(np.linalg.norm(np.ptp(T, axis=0))) or 1.0
+    dist = {m: index.query(D).dist / diag for m, D in deformed.items()}
+    vmax = vmax or max(max(float(np.percentile(d, 99)) for d in dist.values()), 1e-12)
+    norm = matplotlib.colors.Normalize(0.0, vmax)
+    cmap = plt.get_cmap("magma_r")
+    n = len(deformed)
+    fig = plt.figure(figsize=(3.3 * n + 1.2, 3.6))
+    for i, (m, D) in enumerate(deformed.items()):
+        ax = fig.add_subplot(1, n, 1 + i, projection="3d")
+        _surface(ax, D, F, cmap(norm(dist[m][F].mean(axis=1))),
+                 title=f"{m}: mean {dist[m].mean():.3g}, max {dist[m].max():.3g}")
+    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label=f"distance to the target / diagonal ({pair.split('->')[-1]})")
     return png(fig)
 
 

@@ -193,6 +193,9 @@ def renders_section(data: SweepData, render_pairs: Optional[Sequence[str]], max_
         sec.blocks.append(Image(f"{p}: source, deformed source per method (coloured by triangle distortion), target",
                                 figures.renders(p, S, F, T, G, deformed, rests=rests),
                                 f"render_{i}"))
+        sec.blocks.append(Image(f"{p}: deformed source per method, coloured by the distance of each vertex to the "
+                                f"target (over the target's diagonal)",
+                                figures.distance_renders(p, F, T, G, deformed), f"distance_{i}"))
         done += 1
     if not done:
         sec.blocks.append(Text("No run has a saved deformed mesh to render."))
