@@ -77,7 +77,7 @@ class RegistrationResult:
         write_json(out / "metrics.json", {**self.metrics, "timings": self.timings})
         write_json(out / "history.json", self.history)
         write_yaml(out / "config.yaml", self.config)
-        from .saved import manifest
+        from .manifest import manifest
 
         # last: its presence marks a complete registration folder (``bsi_icp.load``)
         write_json(out / "registration.json", manifest(self, deformed_name, maps))
