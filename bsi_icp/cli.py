@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 from pathlib import Path
 from typing import Optional
 
@@ -60,14 +61,23 @@ def _optional(module: str):
     return importlib.import_module(module)
 
 
-def _register_commands():
+_ROTATIONS_HELP = "SO(3) geodesics and weighted Karcher means (paper 6.3)."
+
+
+def _register_commands(argv: list[str] | None = None):
     for name in ("bsi_icp.commands.register", "bsi_icp.commands.sweep"):
         mod = _optional(name)
         if mod is not None and hasattr(mod, "attach"):
             mod.attach(app)
+    args = sys.argv[1:] if argv is None else argv
+    if next((a for a in args if not a.startswith("-")), None) != "rotations":
+        # listed by --help without importing it (numpy, scipy and numba: most of the start-up)
+        if importlib.util.find_spec("bsi_icp.commands.rotations") is not None:
+            app.add_typer(typer.Typer(), name="rotations", help=_ROTATIONS_HELP)
+        return
     rot = _optional("bsi_icp.commands.rotations")
     if rot is not None and hasattr(rot, "app"):
-        app.add_typer(rot.app, name="rotations", help="SO(3) geodesics and weighted Karcher means (paper 6.3).")
+        app.add_typer(rot.app, name="rotations", help=_ROTATIONS_HELP)
 
 
 @app.callback()
@@ -78,7 +88,7 @@ def _root():
 def main(argv: list[str] | None = None) -> None:
     from .commands import run_app
 
-    _register_commands()
+    _register_commands(argv)
     run_app(app, argv, "bsi-icp")
 
 
