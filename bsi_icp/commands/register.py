@@ -42,6 +42,7 @@ def register_cmd(
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
         cfg = {k: v for k, v in overrides.items() if v is not None}
     output_dir(out)   # before the work: a folder that cannot be written would lose the result
+    _announce_compiling()
     # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
     res.save(out)
@@ -52,6 +53,13 @@ def register_cmd(
         typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "
                    f"of {res.config['iterations']}", err=True)
         raise typer.Exit(130)
+
+
+def _announce_compiling() -> None:
+    """Say so before numba compiles a kernel whose cache is missing or stale (a first run)."""
+    from ..jit_cache import announce_compiling
+
+    announce_compiling(lambda msg: typer.echo(msg, err=True))
 
 
 def summary_line(res) -> str:
@@ -72,6 +80,7 @@ def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="out
     from ..registration.demo import run_demo
 
     output_dir(out)
+    _announce_compiling()
     run_demo(out, seed=seed, solver=solver, progress=not quiet, echo=typer.echo)
 
 
