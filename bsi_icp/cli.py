@@ -70,6 +70,7 @@ def _register_commands(argv: list[str] | None = None):
         if mod is not None and hasattr(mod, "attach"):
             mod.attach(app)
     args = sys.argv[1:] if argv is None else argv
+    app.registered_groups = [g for g in app.registered_groups if g.name != "rotations"]  # main() runs again in tests
     if next((a for a in args if not a.startswith("-")), None) != "rotations":
         # listed by --help without importing it (numpy, scipy and numba: most of the start-up)
         if importlib.util.find_spec("bsi_icp.commands.rotations") is not None:
