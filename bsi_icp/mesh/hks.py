@@ -115,8 +115,13 @@ def laplace_eigenpairs(V: np.ndarray, F: np.ndarray | None, k: int = 100) -> tup
         evals, evecs = la.eigh(L.toarray(), np.diag(m))
         evals, evecs = evals[:k], evecs[:, :k]
     else:
+        from threadpoolctl import threadpool_limits
+
         v0 = np.ones(n) / np.sqrt(n)  # fixed start vector: deterministic results
-        evals, evecs = sla.eigsh(L.tocsc(), k=k, M=sp.csc_matrix(M), sigma=sigma, which="LM", v0=v0)
+        # ARPACK's vector operations are too small for BLAS threads, which only spin: one
+        # thread took a ninth of the CPU time of the default threads (human source, k = 100)
+        with threadpool_limits(limits=1):
+            evals, evecs = sla.eigsh(L.tocsc(), k=k, M=sp.csc_matrix(M), sigma=sigma, which="LM", v0=v0)
     order = np.argsort(evals)
     evals, evecs = np.maximum(evals[order], 0.0), evecs[:, order]
     evecs = evecs / np.sqrt(np.einsum("ik,i,ik->k", evecs, m, evecs))
