@@ -51,7 +51,7 @@ def execute_run(job: dict) -> dict:
     return its row. Never raises for a failing run: errors and timeouts are rows too."""
     job = dict(job)
     job["tmp_dir"] = str(Path(job["out_root"]) / TMP / f"{job['run_key']}-{uuid.uuid4().hex[:8]}")
-    env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
+    env = dict(os.environ, **{PARENT_ENV: str(os.getpid())}, **thread_env(job.get("threads")))
     t0 = time.time()
     proc = subprocess.Popen([sys.executable, "-m", "bsi_icp.sweep.worker"], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
@@ -85,6 +85,32 @@ def execute_run(job: dict) -> dict:
     return row
 
 
+# the thread pools a run starts: numba's (and the GNU OpenMP runtime MKL PARDISO shares with
+# it), OpenBLAS's (CHOLMOD, scipy) and MKL's own
+THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def threads_per_run(workers: int) -> int:
+    """Threads for each of ``workers`` concurrent runs so that workers × threads ≤ cores."""
+    return max(1, cores() // max(1, int(workers)))
+
+
+def thread_env(threads: Optional[int]) -> dict:
+    """The environment that caps a run's thread pools at ``threads`` (None: unchanged). A
+    variable the user set is kept."""
+    if not threads:
+        return {}
+    return {k: str(int(threads)) for k in THREAD_VARS if k not in os.environ}
+
+
 def _kill(proc: subprocess.Popen) -> None:
     try:
         os.killpg(proc.pid, signal.SIGKILL)
@@ -107,6 +133,7 @@ class LocalExecutor:
         if workers < 1:
             raise ConfigError(f"--workers: need at least 1, got {workers}")
         self.pool = cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="bsi-run")
+        self.threads = threads_per_run(workers)   # runs share this machine's cores
         self.description = f"local pool of {workers}"
 
     def submit(self, fn, arg):
@@ -129,6 +156,7 @@ class DaskExecutor:
 
         logging.getLogger("distributed").setLevel(logging.ERROR)
         self.cluster = None
+        self.threads = None   # a remote worker's cores are its own business
         if cluster:
             kind, _, n = cluster.partition(":")
             if kind != "local" or not n.isdigit() or int(n) < 1:
@@ -136,6 +164,7 @@ class DaskExecutor:
             self.cluster = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True,
                                         dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
+            self.threads = threads_per_run(int(n))
             self.description = f"dask LocalCluster of {n}"
         else:
             try:
@@ -222,7 +251,8 @@ def run_sweep(cfg: SweepConfig, workers: int = 1, scheduler: Optional[str] = Non
         if not pending:
             return counts
         executor = DaskExecutor(scheduler, cluster) if (scheduler or cluster) else LocalExecutor(workers)
-        futures = [executor.submit(execute_run, _job(r, out, cfg.time_limit)) for r in pending]
+        threads = executor.threads
+        futures = [executor.submit(execute_run, _job(r, out, cfg.time_limit, threads)) for r in pending]
         bar = tqdm(total=len(runs), initial=counts["skipped"], desc=f"sweep {cfg.name}", unit="run",
                    disable=not progress, dynamic_ncols=True)
         try:
@@ -243,5 +273,6 @@ def run_sweep(cfg: SweepConfig, workers: int = 1, scheduler: Optional[str] = Non
         lock.release()
 
 
-def _job(r: RunSpec, out: Path, time_limit: float) -> dict:
-    return {**r.to_dict(), "out_root": str(out), "time_limit": float(time_limit), "version": __version__}
+def _job(r: RunSpec, out: Path, time_limit: float, threads: Optional[int] = None) -> dict:
+    return {**r.to_dict(), "out_root": str(out), "time_limit": float(time_limit), "version": __version__,
+            "threads": threads}
