@@ -16,6 +16,7 @@ For a point cloud the closest point is the nearest sample: ``corners = (i, i, i)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -116,6 +117,16 @@ class SurfaceIndex:
             self._scene = o3d.t.geometry.RaycastingScene()
             self._scene.add_triangles(o3d.core.Tensor((self.V - self.origin).astype(np.float32)),
                                       o3d.core.Tensor(self.F.astype(np.uint32)))
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """Unit normals of the indexed triangles ``(m, 3)`` (computed once)."""
+        return face_normals(self.V, self.F)
+
+    @cached_property
+    def vertex_normals(self) -> np.ndarray:
+        """Unit vertex normals of the indexed surface ``(n, 3)`` (computed once; see vertex_normals)."""
+        return vertex_normals(self.V, None if self.is_point_cloud else self.F)
 
     def query(self, P: np.ndarray) -> Closest:
         P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)

@@ -220,10 +220,10 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     if opts.forward:
         c = T_scene.query(P)
         if T_scene.is_point_cloud:
-            nT = vertex_normals(T_V, None)[c.corners[:, 0]]
+            nT = T_scene.vertex_normals[c.corners[:, 0]]
             cos = np.abs(np.einsum("ij,ij->i", nS, nT))  # point-cloud normals are unoriented
         else:
-            cos = np.einsum("ij,ij->i", nS, face_normals(T_V, T_scene.F)[c.face])
+            cos = np.einsum("ij,ij->i", nS, T_scene.face_normals[c.face])
         keep, rd, ra = _keep(c.dist, cos, opts)
         w = hks_weights(hks_S, c.interpolate(hks_T)) if use_hks else np.ones(len(P))
         idx = np.flatnonzero(keep)
@@ -235,7 +235,7 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     bwd = (ei, empty3, np.zeros((0, 3), np.int64), empty3, np.zeros(0))
     if opts.backward:
         c = SurfaceIndex(P, S_F).query(T_V)
-        nT = vertex_normals(T_V, T_F)
+        nT = T_scene.vertex_normals  # T_scene indexes T (target_index): its normals, computed once
         if T_F is None or len(T_F) == 0:
             cos = np.abs(np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face]))
         else:
