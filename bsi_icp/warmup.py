@@ -31,7 +31,7 @@ def _instance(tets: int, space: tuple[str, float]):
     from .sv.problem import build
     from .sv.spaces import Space
     from .sv.step import Quadratic
-    from .sv.tetmesh import TetMesh
+    from .mesh.tetmesh import TetMesh
 
     V, T = cage_of_size(tets)
     mesh = TetMesh(V, T)

@@ -235,7 +235,7 @@ def test_per_vertex_maps_are_recomputed_from_the_written_files(saved):
     from bsi_icp import metrics
     from bsi_icp.mesh.closest import SurfaceIndex
     from bsi_icp.mesh.embedding import locate
-    from bsi_icp.sv.tetmesh import TetMesh
+    from bsi_icp.mesh.tetmesh import TetMesh
 
     res, d = saved
     out = d / "out"

@@ -6,8 +6,8 @@ Layers, top to bottom (a module's layer is the longest entry that names it or a 
     cli/commands → sweep/report → registration/deform/rotations → mesh/metrics → sv backends → sv → errors
 
 ``bsi_icp`` itself (the package ``__init__``) is the top: its ``register`` attribute imports the
-registration stack. ``viz`` (plain arrays to pictures) sits with mesh; ``atomic`` (file writes),
-``config_io`` (YAML with line numbers) and ``version`` import only ``errors`` and sit with it,
+registration stack, and ``warmup`` (the set-up's kernel compilation) runs all of it. ``viz`` (plain arrays to pictures) sits with mesh; ``atomic`` (file writes),
+``config_io`` (YAML with line numbers), ``version`` and ``jit_cache`` (numba's cache state) import only ``errors`` and sit with it,
 so that every layer can use them. Importing ``a.b.c`` runs ``a/__init__`` and ``a/b/__init__``;
 those implicit imports are not edges here.
 """
@@ -21,14 +21,14 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "bsi_icp"
 
 LAYERS = (  # top to bottom
-    ("cli/commands", ("bsi_icp", "bsi_icp.cli", "bsi_icp.commands")),
+    ("cli/commands", ("bsi_icp", "bsi_icp.cli", "bsi_icp.commands", "bsi_icp.warmup")),
     ("sweep/report", ("bsi_icp.sweep", "bsi_icp.report")),
     ("registration/deform/rotations", ("bsi_icp.registration", "bsi_icp.deform", "bsi_icp.rotations",
                                        "bsi_icp.rotation_files")),
     ("mesh/metrics", ("bsi_icp.mesh", "bsi_icp.metrics", "bsi_icp.viz")),
     ("sv backends", ("bsi_icp.sv.solvers",)),
     ("sv", ("bsi_icp.sv",)),
-    ("errors", ("bsi_icp.errors", "bsi_icp.atomic", "bsi_icp.config_io", "bsi_icp.version")),
+    ("errors", ("bsi_icp.errors", "bsi_icp.atomic", "bsi_icp.config_io", "bsi_icp.version", "bsi_icp.jit_cache")),
 )
 
 # Imports that break the layers today and are being removed in open work, each with the reason.
