@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bsi_icp.mesh.generate import box
-from bsi_icp.sv import energies, sets
+from bsi_icp.sv import energies, linalg3, sets
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.problem import Handles, build
 from bsi_icp.sv.solvers import get_solver
@@ -51,7 +51,7 @@ def test_eigh3_repeated_eigenvalues():
     Q0 = closest_rotation(RNG.standard_normal((200, 3, 3)))
     lam0 = np.sort(RNG.choice([0.5, 1.0, 2.0], size=(200, 3)), axis=1)  # many repeats
     S = Q0 @ (lam0[:, :, None] * np.swapaxes(Q0, 1, 2))
-    lam, Q = kernels.eigh3_batch(np.ascontiguousarray(S))
+    lam, Q = linalg3.eigh3_batch(np.ascontiguousarray(S))
     assert np.abs(lam - lam0).max() < 1e-13
     assert np.abs(Q @ (lam[:, :, None] * np.swapaxes(Q, 1, 2)) - S).max() < 1e-13
     assert np.abs(np.swapaxes(Q, 1, 2) @ Q - np.eye(3)).max() < 1e-13

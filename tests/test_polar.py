@@ -87,7 +87,7 @@ def test_compiled_3x3_closest_rotation_is_the_svd_one_on_every_kind_of_block():
     """closest_rotation's compiled 3×3 path (AᵀA's eigenvectors and cross products) against
     polar's LAPACK SVD: generic, reflected, near-identity and equal-σ blocks, rank 2, and the
     rank ≤ 1 blocks it hands back to the SVD; leading batch axes are kept."""
-    from bsi_icp.sv import polar as polar_mod
+    from bsi_icp.sv import linalg3
 
     rng = np.random.default_rng(7)
 
@@ -116,6 +116,6 @@ def test_compiled_3x3_closest_rotation_is_the_svd_one_on_every_kind_of_block():
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-13)
     # the compiled path declines exactly the blocks near rank 1, and solves the rest itself
     out, ok = np.empty_like(blocks), np.empty(len(blocks), dtype=bool)
-    polar_mod._closest3(np.ascontiguousarray(blocks), out, ok)
+    linalg3.closest_rotation3(np.ascontiguousarray(blocks), out, ok)
     assert ok[:-25].all() and not ok[-25:].any()
     np.testing.assert_allclose(out[ok], R[ok], atol=0.0)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .solvers.kernels import eigh3, gram_eigh3
+from .linalg3 import eigh3, gram_eigh3
 
 
 @njit(cache=True)

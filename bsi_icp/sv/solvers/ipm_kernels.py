@@ -144,11 +144,8 @@ CHUNK = 64  # blocks per scratch allocation in the kernels that need scratch mat
 def _nt_scaling(S, Y, Rinv, lam, G, ok, p, pairs):
     k = S.shape[0]
     for ch in prange((k + CHUNK - 1) // CHUNK):
-        Ls = np.zeros((p, p))
-        Ly = np.zeros((p, p))
-        M = np.zeros((p, p))
-        V = np.zeros((p, p))
-        Li = np.zeros((p, p))
+        scratch = np.zeros((5, p, p))   # L_s, L_y, M, V, L_s⁻¹ of one block
+        Ls, Ly, M, V, Li = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
         w2 = np.zeros(p)
         for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
             if not (_chol(S[i], Ls) and _chol(Y[i], Ly)):
@@ -279,8 +276,9 @@ def min_scaled_eig(lam, D, alpha, pairs, chunk=256):
 
 
 @njit(cache=True, inline="always")
-def _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, p):
+def _local_schur(rows, cols, vals, G, ecol, evals, nl, out, p):
     k = G.shape[0]
+    stride = 0 if vals.shape[0] == 1 else 1   # one shared C, or one per block (k = 1: the same)
     nz, t = rows.shape
     w = ecol.shape[2]
     for ch in prange((k + CHUNK - 1) // CHUNK):
@@ -352,13 +350,12 @@ def local_schur(rows, cols, vals, shared, G, ecol, evals, nl):
     """
     k, p, _ = G.shape
     out = np.zeros((k, nl * (nl + 1) // 2))
-    stride = 0 if shared else 1
     if p == 6:
-        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, 6)
+        _local_schur(rows, cols, vals, G, ecol, evals, nl, out, 6)
     elif p == 3:
-        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, 3)
+        _local_schur(rows, cols, vals, G, ecol, evals, nl, out, 3)
     else:
-        _local_schur(rows, cols, vals, stride, G, ecol, evals, nl, out, p)
+        _local_schur(rows, cols, vals, G, ecol, evals, nl, out, p)
     return out
 
 
@@ -366,8 +363,8 @@ def local_schur(rows, cols, vals, shared, G, ecol, evals, nl):
 def _direction_rhs(Rinv, lam, G, ds, r, X, U, p):
     k = Rinv.shape[0]
     for ch in prange((k + CHUNK - 1) // CHUNK):
-        T = np.empty((p, p))
-        T2 = np.empty((p, p))
+        TT = np.empty((2, p, p))   # scratch: T = Rinvᵀ X and T2 = Gᵀ r of one block
+        T, T2 = TT[0], TT[1]
         for i in range(ch * CHUNK, min(k, ch * CHUNK + CHUNK)):
             for a in range(p):
                 for b in range(p):

@@ -1,11 +1,8 @@
 """Compiled per-block kernels of the ADMM backend (numba, parallel over blocks).
 
 Blocks are 3×3 matrices stored row-major in rows of length 9. Everything here is closed form
-plus a cyclic Jacobi eigensolver for symmetric 3×3 matrices, which is accurate to machine
-precision also for repeated eigenvalues (near-identity Jacobians have them all the time),
-where the trigonometric closed form loses digits.
+plus the 3×3 eigensolver of :mod:`bsi_icp.sv.linalg3`.
 
-    eigh3                 S = Q diag(λ) Qᵀ, λ ascending, Q orthogonal
     clamp_top             the scalar root of the weighted epigraph projection (sets.clamp_above_epigraph)
     upper_update          z ← Π_{σmax(A) ≤ t}(v + u), u ← u + v − z  (ADMM local step, C^Γ copies)
     lower_update          z ← Π_{λmin(sym RᵀA) ≥ t}(v + u), u ← u + v − z  (R·C_γ copies)
@@ -17,69 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-_JACOBI_SWEEPS = 12
+from ..linalg3 import eigh3
+
 _CHUNK = 512  # blocks per parallel task: scratch is allocated once per chunk
-
-
-@njit(cache=True, fastmath=False)
-def eigh3(s00, s01, s02, s11, s12, s22, lam, Q, a):
-    """Eigen-decomposition of the symmetric matrix [[s00,s01,s02],[.,s11,s12],[.,.,s22]].
-
-    Writes eigenvalues ascending into ``lam (3,)`` and eigenvectors as columns of ``Q (3, 3)``;
-    ``a (3, 3)`` is scratch (no allocation inside the compiled loops).
-    Cyclic Jacobi: each rotation zeroes one off-diagonal entry; converges quadratically, and
-    the stopping test is relative to the diagonal so tiny off-diagonals of a nearly diagonal
-    matrix are still removed.
-    """
-    a[0, 0] = s00; a[0, 1] = s01; a[0, 2] = s02
-    a[1, 0] = s01; a[1, 1] = s11; a[1, 2] = s12
-    a[2, 0] = s02; a[2, 1] = s12; a[2, 2] = s22
-    for i in range(3):
-        for j in range(3):
-            Q[i, j] = 1.0 if i == j else 0.0
-    for _sweep in range(_JACOBI_SWEEPS):
-        off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
-        diag = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
-        if off <= 1e-36 * diag or off == 0.0:
-            break
-        for p in range(2):
-            for q in range(p + 1, 3):
-                apq = a[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
-                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    t = -t
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(3):  # a ← a J (columns p, q)
-                    akp = a[k, p]
-                    akq = a[k, q]
-                    a[k, p] = c * akp - s * akq
-                    a[k, q] = s * akp + c * akq
-                for k in range(3):  # a ← Jᵀ a (rows p, q)
-                    apk = a[p, k]
-                    aqk = a[q, k]
-                    a[p, k] = c * apk - s * aqk
-                    a[q, k] = s * apk + c * aqk
-                a[p, q] = 0.0
-                a[q, p] = 0.0
-                for k in range(3):
-                    qkp = Q[k, p]
-                    qkq = Q[k, q]
-                    Q[k, p] = c * qkp - s * qkq
-                    Q[k, q] = s * qkp + c * qkq
-    for i in range(3):
-        lam[i] = a[i, i]
-    # sort ascending (3 elements: insertion sort with column swaps)
-    for i in range(1, 3):
-        j = i
-        while j > 0 and lam[j - 1] > lam[j]:
-            tmp = lam[j]; lam[j] = lam[j - 1]; lam[j - 1] = tmp
-            for k in range(3):
-                tq = Q[k, j]; Q[k, j] = Q[k, j - 1]; Q[k, j - 1] = tq
-            j -= 1
 
 
 @njit(cache=True, fastmath=False)
@@ -99,16 +36,6 @@ def clamp_top(s_desc, t, w):
         if s_desc[k - 1] > cand and cand >= nxt:
             return cand, k
     return acc / (w + 3.0), 3  # not reached for finite input
-
-
-@njit(cache=True, fastmath=False)
-def gram_eigh3(M, lam, Q, a):
-    """:func:`eigh3` of MᵀM for a 3×3 ``M``: σ² ascending in ``lam``, the right singular
-    vectors as the columns of ``Q`` (``a`` is scratch for the upper triangle and eigh3)."""
-    for r in range(3):   # MᵀM, upper triangle
-        for c in range(r, 3):
-            a[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
-    eigh3(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2], lam, Q, a)
 
 
 @njit(cache=True, fastmath=False)
@@ -257,42 +184,29 @@ def lower_update(a, b, idx, R, z, u, alpha, w, wblk, acc):
 
 
 @njit(cache=True, parallel=True)
+def _project_batch(A, R, t, w, lower):
+    """Π onto {λmin(sym R_iᵀA_i) ≥ t_i} (``lower``) or {σmax(A_i) ≤ t_i} for ``A (k, 9)``,
+    ``R (k, 9)`` (unused for the upper set), ``t (k,)``; returns (A', t')."""
+    k = A.shape[0]
+    outA = np.empty_like(A)
+    outt = np.empty(k)
+    for i in prange(k):
+        lam = np.empty(3)
+        Q = np.empty((3, 3))
+        sd = np.empty(3)
+        m3 = np.empty((3, 3))
+        if lower:
+            outt[i] = _project_lower(A[i], R[i], t[i], w, outA[i], lam, Q, sd, m3)
+        else:
+            outt[i] = _project_upper(A[i], t[i], w, outA[i], lam, Q, sd, m3)
+    return outA, outt
+
+
 def project_upper_batch(A, t, w):
     """Π onto {σmax(A) ≤ t} for ``A (k, 9)``, ``t (k,)``; returns (A', t') (used by tests)."""
-    k = A.shape[0]
-    outA = np.empty_like(A)
-    outt = np.empty(k)
-    for i in prange(k):
-        lam = np.empty(3)
-        Q = np.empty((3, 3))
-        sd = np.empty(3)
-        m3 = np.empty((3, 3))
-        outt[i] = _project_upper(A[i], t[i], w, outA[i], lam, Q, sd, m3)
-    return outA, outt
+    return _project_batch(A, np.zeros((1, 9)), t, w, False)
 
 
-@njit(cache=True, parallel=True)
 def project_lower_batch(A, R, t, w):
     """Π onto {λmin(sym RᵀA) ≥ t} for ``A, R (k, 9)``, ``t (k,)``; returns (A', t')."""
-    k = A.shape[0]
-    outA = np.empty_like(A)
-    outt = np.empty(k)
-    for i in prange(k):
-        lam = np.empty(3)
-        Q = np.empty((3, 3))
-        sd = np.empty(3)
-        m3 = np.empty((3, 3))
-        outt[i] = _project_lower(A[i], R[i], t[i], w, outA[i], lam, Q, sd, m3)
-    return outA, outt
-
-
-@njit(cache=True, parallel=True)
-def eigh3_batch(S):
-    """Batched :func:`eigh3` for ``S (k, 3, 3)`` symmetric: (λ (k, 3), Q (k, 3, 3))."""
-    k = S.shape[0]
-    lam = np.empty((k, 3))
-    Q = np.empty((k, 3, 3))
-    for i in prange(k):
-        a = np.empty((3, 3))
-        eigh3(S[i, 0, 0], S[i, 0, 1], S[i, 0, 2], S[i, 1, 1], S[i, 1, 2], S[i, 2, 2], lam[i], Q[i], a)
-    return lam, Q
+    return _project_batch(A, R, t, w, True)
