@@ -92,10 +92,10 @@ def main():
             ra, ta, ma = timed(lambda: get_solver(fast).solve(p))
             gap = (ra.objective - rc.objective) / abs(rc.objective) if rc else float("nan")
             print(f"{mesh.m:6d} {'cold':<12} {fast:<9} {ra.objective:14.8g} {gap:9.1e} "
-                  f"{ra.info['worst_violation']:8.1e} {ra.info['min_det']:8.3f} {ta:8.2f} {ma:8.0f} "
-                  f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.info['certified']} "
-                  f"fallback={ra.info.get('fallback')} active={ra.info.get('active')} "
-                  f"factor={ra.info.get('factor', spd.default_backend())}", flush=True)
+                  f"{ra.worst_violation:8.1e} {ra.min_det:8.3f} {ta:8.2f} {ma:8.0f} "
+                  f"{(tc / ta if rc else float('nan')):6.1f}  it={ra.iterations} certified={ra.certified} "
+                  f"fallback={getattr(ra.info, 'fallback', None)} active={getattr(ra.info, 'active', None)} "
+                  f"factor={getattr(ra.info, 'factor', None) or spd.default_backend()}", flush=True)
         if not with_cl:
             print(f"{mesh.m:6d} clarabel skipped (> --clarabel-max {args.clarabel_max}: it does not finish "
                   "a round in 10 min at this size)", flush=True)

@@ -3,35 +3,11 @@
 import numpy as np
 import pytest
 
-from bsi_icp.mesh.generate import bar
-from bsi_icp.sv import problem as pb
-from bsi_icp.sv.polar import closest_rotation
-from bsi_icp.sv.solvers import get_solver
+from bsi_icp.sv.solvers import WarmStart, WorkingSet, get_solver
 from bsi_icp.sv.solvers.active import block_slack
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
 
-
-def instance(energy, space, hard=True, angle=30.0):
-    V, T = bar(6, 2, 2)
-    mesh = TetMesh(V, T)
-    fixed = np.flatnonzero(V[:, 0] <= 0.5)
-    moved = np.flatnonzero(V[:, 0] >= 5.5)
-    th = np.deg2rad(angle)
-    R = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])
-    c = V[moved].mean(0)
-    tgt = (V[moved] - c) @ R.T + c + [-0.2, 0.0, 0.5]
-    h = pb.Handles(np.r_[fixed, moved], np.r_[V[fixed], tgt], hard=hard, weight=10.0)
-    tmpl = pb.build(mesh, energy, space, h)
-    # rotations of a bent map, so that the lower sets are not all R = I
-    U = V.copy()
-    U[:, 2] += 0.02 * V[:, 0] ** 2
-    return tmpl.round(closest_rotation(mesh.jacobians(U)))
-
-
-CASES = [("aaap", Space("bi", 1.4), True), ("aaap", Space("bsi", 1.2), True), ("arap", Space("bsi", 1.5), False),
-         ("arap", Space("bcd", 1.6), True), ("lscm", Space("none"), True), ("l1cm", Space("bsi", 1.4), True),
-         ("eqc", Space("eqc", 3.0), True), ("dirichlet", Space("bi", 1.5), False)]
+from step_cases import CASES, instance
 
 
 @pytest.mark.parametrize("energy,space,hard", CASES, ids=[f"{e}-{s.name}-{'hard' if h else 'soft'}" for e, s, h in CASES])
@@ -39,8 +15,8 @@ def test_active_matches_clarabel(energy, space, hard):
     p = instance(energy, space, hard)
     ref = get_solver("clarabel").solve(p)
     res = get_solver("active").solve(p)
-    assert res.info["certified"]
-    assert res.info["worst_violation"] <= 1e-9
+    assert res.certified and res.status == "solved"
+    assert res.worst_violation <= 1e-9
     assert res.objective == pytest.approx(ref.objective, rel=1e-4, abs=1e-9)
 
 
@@ -48,7 +24,7 @@ def test_inactive_bounds_need_no_conic_solve():
     # a generous bound: the unconstrained minimizer already satisfies every block
     p = instance("aaap", Space("bsi", 3.0), angle=10.0)
     res = get_solver("active").solve(p)
-    assert res.info["active"] == 0 and res.info["solves"] == 1
+    assert res.info.active == 0 and res.info.solves == 1
     up, lo = block_slack(p, res.x)
     assert min(up.min(), lo.min()) >= 0
 
@@ -57,8 +33,8 @@ def test_warm_start_reuses_the_working_set():
     p = instance("aaap", Space("bsi", 1.2))
     solver = get_solver("active")
     first = solver.solve(p)
-    again = solver.solve(p, warm=first.info["warm"])
-    assert again.info["solves"] <= first.info["solves"]
+    again = solver.solve(p, warm=first.warm)
+    assert again.info.solves <= first.info.solves
     assert again.objective == pytest.approx(first.objective, rel=1e-6)
 
 
@@ -67,7 +43,7 @@ def test_dropping_a_violated_block_is_caught():
     # blocks, which must be detected and added; the result still satisfies all of them
     p = instance("aaap", Space("bi", 1.3), angle=30.0)
     res = get_solver("active").solve(p)
-    assert res.info["active"] > 0 and res.info["solves"] >= 2
+    assert res.info.active > 0 and res.info.solves >= 2
     up, lo = block_slack(p, res.x)
     assert min(up.min(), lo.min()) >= -1e-9
 
@@ -76,20 +52,21 @@ def test_warm_seed_is_the_band_of_the_previous_solution():
     p = instance("aaap", Space("bsi", 1.2))
     solver = get_solver("active")
     first = solver.solve(p)
-    warm = first.info["warm"]
-    band = np.stack(block_slack(p, first.x)) < solver.seed_band    # (2, m): upper, lower
-    assert np.array_equal(warm["band"], band) and warm["tight"].sum() <= band.sum()
+    warm = first.warm
+    band = np.stack(block_slack(p, first.x)) < solver.settings.seed_band    # (2, m): upper, lower
+    assert np.array_equal(warm.working.band, band) and warm.working.tight.sum() <= band.sum()
     # seeded with the band, the same problem again needs one relaxation, on at least the band
     again = solver.solve(p, warm=warm)
-    expected = 2 * p.m if (band.sum(axis=1) > solver.full_frac * p.m).any() else band.sum()
-    assert again.info["solves"] == 1 and again.info["active"] >= expected
+    expected = 2 * p.m if (band.sum(axis=1) > solver.settings.full_frac * p.m).any() else band.sum()
+    assert again.info.solves == 1 and again.info.active >= expected
     assert again.objective == pytest.approx(first.objective, rel=1e-6)
     # a previous solution with no tight block seeds nothing, whatever its band: one sparse solve
     loose = instance("aaap", Space("bsi", 3.0), angle=10.0)
-    seed = {"m": loose.m, "tight": np.zeros((2, loose.m), bool), "band": np.ones((2, loose.m), bool),
-            "x": get_solver("active").solve(loose).x}
+    seed = WarmStart(x=get_solver("active").solve(loose).x,
+                     working=WorkingSet(m=loose.m, tight=np.zeros((2, loose.m), bool),
+                                        band=np.ones((2, loose.m), bool)))
     res = solver.solve(loose, warm=seed)
-    assert res.info["active"] == 0 and res.info["solves"] == 1
+    assert res.info.active == 0 and res.info.solves == 1
 
 
 def test_the_working_set_holds_bounds_not_tets():
@@ -99,16 +76,17 @@ def test_the_working_set_holds_bounds_not_tets():
     ref = get_solver("clarabel").solve(p)
     seed = np.stack(block_slack(p, ref.x)) < 1e-3          # (2, m): upper, lower
     assert seed[0].any() and seed[1].any() and not (seed[0] & seed[1]).all()
-    res = get_solver("active").solve(p, warm={"m": p.m, "tight": seed, "band": seed})
-    assert res.info["solves"] == 1
-    assert np.array_equal(res.info["warm"]["active"], seed)
-    assert res.info["active"] == seed.sum() < np.any(seed, axis=0).sum() * 2
-    assert res.info["certified"]
+    res = get_solver("active").solve(p, warm=WarmStart(working=WorkingSet(m=p.m, tight=seed, band=seed)))
+    assert res.info.solves == 1
+    assert np.array_equal(res.warm.working.active, seed)
+    assert res.info.active == seed.sum() < np.any(seed, axis=0).sum() * 2
+    assert res.certified
     assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)
 
 
 def test_turned_rotations_start_the_interior_point_further_inside():
-    from bsi_icp.sv.solvers.ipm import IPMSolver, mean_turn
+    from bsi_icp.sv.solvers.ipm import IPMSolver
+    from bsi_icp.sv.solvers.ipm_start import mean_turn, start_shift
 
     p = instance("aaap", Space("bsi", 1.2))
     R = p.rotations()[p.lower.idx]
@@ -117,14 +95,14 @@ def test_turned_rotations_start_the_interior_point_further_inside():
     assert mean_turn(p, R) == pytest.approx(0.0, abs=1e-7)
     assert mean_turn(p, R @ Rz) == pytest.approx(th, rel=1e-9)
     assert mean_turn(p, None) == 0.0 and mean_turn(p, R[:3]) == 0.0  # other blocks: unknown
-    s = IPMSolver()
     x = np.zeros(p.N)
-    assert s._start_shift(p, {"x": x, "R": R}, True) == 1e-2
-    assert s._start_shift(p, {"x": x, "R": R @ Rz}, True) == 0.5
-    assert s._start_shift(p, {"x": x, "R": R, "start_shift": 0.3}, True) == 0.3
-    assert s._start_shift(p, None, False) == 0.5
-    res = s.solve(p, warm={"x": get_solver("clarabel").solve(p).x, "R": R @ Rz})
-    assert res.info["certified"]
+    assert start_shift(None, 0.3, p, WarmStart(x=x, R=R), True) == 1e-2
+    assert start_shift(None, 0.3, p, WarmStart(x=x, R=R @ Rz), True) == 0.5
+    assert start_shift(None, 0.3, p, WarmStart(x=x, R=R, start_shift=0.3), True) == 0.3
+    assert start_shift(None, 0.3, p, WarmStart(), False) == 0.5
+    assert start_shift(0.2, 0.3, p, WarmStart(x=x, R=R), True) == 0.2
+    res = IPMSolver().solve(p, warm=WarmStart(x=get_solver("clarabel").solve(p).x, R=R @ Rz))
+    assert res.certified
 
 
 def test_a_second_relaxation_starts_at_the_first_ones_iterate(monkeypatch):
@@ -143,13 +121,13 @@ def test_a_second_relaxation_starts_at_the_first_ones_iterate(monkeypatch):
 
     def spy(q, warm=None):
         res = inner(q, warm=warm)
-        seen.append((dict(warm or {}), res.info.get("state_start")))
+        seen.append((warm, res.info.state_start))
         return res
 
     monkeypatch.setattr(solver.inner, "solve", spy)
-    res = solver.solve(p, warm={"m": p.m, "tight": band, "band": band})
+    res = solver.solve(p, warm=WarmStart(working=WorkingSet(m=p.m, tight=band, band=band)))
     assert len(seen) >= 2
-    assert seen[0][0]["keep_state"] and seen[0][1] is False
-    assert "state" in seen[1][0] and seen[1][1] is True
-    assert res.info["certified"]
+    assert seen[0][0].keep_state and seen[0][1] is False
+    assert seen[1][0].state is not None and seen[1][1] is True
+    assert res.certified
     assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -95,7 +97,7 @@ def _assert_matches(problem, admm_opts=None):
     exact = get_solver("clarabel").solve(problem)
     fast = get_solver("admm", **(admm_opts or {})).solve(problem)
     scale = max(1.0, abs(exact.objective))
-    assert fast.info["certified"], fast.info.get("attempts")
+    assert fast.certified, fast.info.attempts
     assert problem.worst_violation(fast.x) <= 1e-9
     assert abs(fast.objective - exact.objective) <= 1e-4 * scale, (fast.objective, exact.objective)
     return exact, fast
@@ -147,17 +149,17 @@ def _bsi_round():
 def test_certificate_detects_unconverged_iterate():
     p = _bsi_round()
     res = get_solver("admm", max_iter=3, repair_tries=0, fallback=None).solve(p)
-    assert not res.info["certified"]
+    assert not res.certified
     assert res.status == "uncertified"
-    assert res.info["worst_violation"] == pytest.approx(p.worst_violation(res.x))
-    assert res.info["worst_violation"] > 1e-9
+    assert res.worst_violation == pytest.approx(p.worst_violation(res.x))
+    assert res.worst_violation > 1e-9
 
 
 def test_certificate_falls_back_to_exact_backend():
     p = _bsi_round()
     res = get_solver("admm", max_iter=3, repair_tries=0).solve(p)
-    assert res.info["fallback"] == "clarabel"
-    assert res.info["certified"]
+    assert res.info.fallback == "clarabel"
+    assert res.certified
     exact = get_solver("clarabel").solve(p)
     assert abs(res.objective - exact.objective) <= 1e-7 * max(1.0, abs(exact.objective))
 
@@ -166,10 +168,10 @@ def test_certificate_repairs_by_tightening():
     """With no initial margin the first solve ends slightly infeasible; the repair fixes it."""
     p = _bsi_round()
     res = get_solver("admm", margin=0.0, fallback=None).solve(p)
-    first = res.info["attempts"][0]
-    assert first["worst_violation"] > 1e-9  # the plain ADMM iterate is not certifiable ...
-    assert len(res.info["attempts"]) >= 2 or res.info.get("repair") == "line_search"
-    assert res.info["certified"]            # ... the repaired one is
+    first = res.info.attempts[0]
+    assert first.worst_violation > 1e-9  # the plain ADMM iterate is not certifiable ...
+    assert len(res.info.attempts) >= 2 or res.info.repair == "line_search"
+    assert res.certified            # ... the repaired one is
     assert p.worst_violation(res.x) <= 1e-9
     assert p.residuals(res.x)["min_det"] > 0
 
@@ -179,14 +181,14 @@ def test_warm_start_from_infeasible_iterate_is_repaired():
     p = _bsi_round()
     s = get_solver("admm")
     first = s.solve(p)
-    warm = dict(first.info["warm"])
-    x = warm["x"].copy()
+    x = first.warm.x.copy()
     x[p.names["U"]] += 0.5 * RNG.standard_normal(x[p.names["U"]].shape)  # folds tets
-    warm["x"] = x
-    warm["u_up"] = warm["u_up"] + RNG.standard_normal(warm["u_up"].shape)
-    assert p.worst_violation(warm["x"]) > 1e-3
+    state = dataclasses.replace(first.warm.admm)
+    state.u_up = state.u_up + RNG.standard_normal(state.u_up.shape)
+    warm = first.warm.replace(x=x, admm=state)
+    assert p.worst_violation(warm.x) > 1e-3
     res = s.solve(p.with_round(R=p.R), warm=warm)
-    assert res.info["certified"]
+    assert res.certified
     assert abs(res.objective - first.objective) <= 1e-4 * max(1.0, abs(first.objective))
 
 
@@ -194,10 +196,10 @@ def test_factorization_is_reused_across_rounds():
     p = _bsi_round()
     s = get_solver("admm", rho=50.0, adaptive_rho=False)
     r1 = s.solve(p)
-    assert r1.info["factorizations"] == 1
+    assert r1.info.factorizations == 1
     R2 = closest_rotation(p.blocks(r1.x))
-    r2 = s.solve(p.with_round(R=R2), warm=r1.info["warm"])
-    assert r2.info["factorizations"] == 0  # same structure_id and ρ: the factor is reused
+    r2 = s.solve(p.with_round(R=R2), warm=r1.warm)
+    assert r2.info.factorizations == 0  # same structure_id and ρ: the factor is reused
     exact = get_solver("clarabel").solve(p.with_round(R=R2))
     assert abs(r2.objective - exact.objective) <= 1e-4 * max(1.0, abs(exact.objective))
 
@@ -207,5 +209,5 @@ def test_numpy_local_step_matches_compiled():
     p = _bsi_round()
     a = get_solver("admm", use_numba=False).solve(p)
     b = get_solver("admm").solve(p)
-    assert a.info["certified"] and b.info["certified"]
+    assert a.certified and b.certified
     assert abs(a.objective - b.objective) <= 1e-8 * max(1.0, abs(b.objective))

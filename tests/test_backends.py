@@ -184,7 +184,7 @@ def test_lscm_almost_solved_is_reported_not_silent():
             res = ClarabelSolver().solve(prob)
     except pytest.fail.Exception:
         pytest.skip("this Clarabel build solves the instance to full accuracy")
-    assert res.status == "almost_solved" and res.info["gap"] <= 1e-6
+    assert res.status == "almost_solved" and res.info.gap <= 1e-6
     assert prob.worst_violation(res.x) <= 1e-6
     ref = ClarabelSolver(tol=1e-7).solve(prob)
     assert abs(res.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))

@@ -1,15 +1,18 @@
 """The structured interior point (``ipm``) agrees with clarabel on the full step problem."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 from bsi_icp.errors import SolverError
-from bsi_icp.sv.solvers import get_solver
-from bsi_icp.sv.solvers.ipm import IPMSolver, _nt_scaling
+from bsi_icp.sv.solvers import WarmStart, get_solver
+from bsi_icp.sv.solvers.ipm import IPMSolver
+from bsi_icp.sv.solvers.ipm_scaling import nt_scaling
 from bsi_icp.sv.spaces import Space
 
-from test_active import CASES, instance
+from step_cases import CASES, instance
 
 
 @pytest.mark.parametrize("energy,space,hard", CASES, ids=[f"{e}-{s.name}-{'hard' if h else 'soft'}" for e, s, h in CASES])
@@ -27,7 +30,7 @@ def test_ipm_matches_clarabel(energy, space, hard):
 def test_ipm_warm_start_from_a_solution_is_as_good():
     p = instance("aaap", Space("bsi", 1.2))
     first = get_solver("ipm").solve(p)
-    again = get_solver("ipm").solve(p, warm=first.info["warm"])
+    again = get_solver("ipm").solve(p, warm=first.warm)
     assert again.objective == pytest.approx(first.objective, rel=1e-7, abs=1e-10)
 
 
@@ -50,7 +53,8 @@ def test_nt_scaling_identities():
         A, B = rng.standard_normal((2, 50, p, p))
         S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(p)
         Y = B @ B.transpose(0, 2, 1) + 0.1 * np.eye(p)
-        Rinv, lam, G = _nt_scaling(S, Y)
+        sc = nt_scaling(S, Y)
+        Rinv, lam, G = sc.Rinv, sc.lam, sc.G
         R = np.linalg.inv(Rinv)
         np.testing.assert_allclose(np.einsum("kji,kjl,klm->kim", R, Y, R), np.eye(p) * lam[:, None, :], atol=1e-8)
         np.testing.assert_allclose(Rinv @ S @ Rinv.transpose(0, 2, 1), np.eye(p) * lam[:, None, :], atol=1e-8)
@@ -60,8 +64,6 @@ def test_nt_scaling_identities():
 
 
 def test_general_equalities_are_refused_and_active_falls_back():
-    import dataclasses
-
     p = instance("aaap", Space("bi", 1.4))
     row = sp.csr_matrix(np.r_[1.0, 1.0, np.zeros(p.N - 2)][None, :])
     x = get_solver("clarabel").solve(p).x
@@ -70,12 +72,12 @@ def test_general_equalities_are_refused_and_active_falls_back():
         IPMSolver().solve(q)
     solver = get_solver("active")
     res = solver.solve(q)
-    assert res.info["certified"] and res.info["fallbacks"] >= 1
+    assert res.certified and res.info.fallbacks >= 1
 
 
 def _dense_group(upper: bool):
     from bsi_icp.sv import sets
-    from bsi_icp.sv.solvers.ipm import _Group
+    from bsi_icp.sv.solvers.ipm_blocks import LMIGroup
     from bsi_icp.sv.polar import closest_rotation
 
     rng = np.random.default_rng(5)
@@ -86,7 +88,7 @@ def _dense_group(upper: bool):
         C, shared = sets.upper_lmi_coefficients(3), True
     else:
         C, shared = sets.lower_lmi_coefficients(closest_rotation(rng.standard_normal((k, 3, 3)))), False
-    return _Group(C, shared, Z, z0), Z, z0.reshape(k, 10), C, shared, rng
+    return LMIGroup(C, shared, Z, z0), Z, z0.reshape(k, 10), C, shared, rng
 
 
 @pytest.mark.parametrize("upper", [True, False])
@@ -133,7 +135,7 @@ def test_local_schur_assembles_the_dense_reduced_matrix(upper):
 def test_assembled_lower_triangle_matches_the_dense_reduced_matrix():
     """_Assembler's lower triangle of K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i (+ reg I) is that of the
     dense sum, for an upper and a lower group over the same unknowns."""
-    from bsi_icp.sv.solvers.ipm import _Assembler
+    from bsi_icp.sv.solvers.ipm_newton import NewtonAssembler
 
     groups, Hs = [], []
     for upper in (True, False):
@@ -143,14 +145,14 @@ def test_assembled_lower_triangle_matches_the_dense_reduced_matrix():
     N = groups[0].N
     P = sp.random(N, N, density=0.1, random_state=8)
     P = sp.csr_matrix(P + P.T)
-    asm = _Assembler(P, groups, None, N)
+    asm = NewtonAssembler(P, groups, None, N)
     K = asm.matrix([loc for _, loc in Hs], None, 1e-3)
     ref = P.toarray() + sum(h for h, _ in Hs) + 1e-3 * np.eye(N)
     np.testing.assert_allclose(K.toarray(), np.tril(ref), atol=1e-10 * np.abs(ref).max())
 
 
 def test_step_length_is_a_safe_bound_of_the_exact_one():
-    from bsi_icp.sv.solvers.ipm import _max_step
+    from bsi_icp.sv.solvers.ipm_scaling import max_step
 
     rng = np.random.default_rng(7)
     for p in (3, 4, 6):
@@ -161,10 +163,10 @@ def test_step_length_is_a_safe_bound_of_the_exact_one():
         E = s[:, :, None] * D * s[:, None, :]
         emin = np.linalg.eigvalsh(E)[:, 0].min()
         exact = min(1.0, -1.0 / emin) if emin < 0 else 1.0
-        a = _max_step(lam, D)
+        a = max_step(lam, D)
         assert a <= exact * (1 + 1e-12) and a >= exact * (1 - 2e-4)
         # a smaller cap is returned as is when no block limits it
-        assert _max_step(lam, D, 0.5 * a) == 0.5 * a
+        assert max_step(lam, D, 0.5 * a) == 0.5 * a
         # every block stays PSD at the returned step
         assert np.linalg.eigvalsh(np.eye(p) + a * E)[:, 0].min() >= -1e-12
 
@@ -178,18 +180,18 @@ def test_opt_tol_bounds_the_objective_relative_to_f():
     assert loose.iterations < tight.iterations
     assert 0.0 <= (loose.objective - ref.objective) / abs(ref.objective) <= 1e-3 + 1e-6
     assert tight.objective == pytest.approx(ref.objective, rel=1e-6)
-    assert loose.info["certified"] and tight.info["certified"]
+    assert loose.certified and tight.certified
 
 
 def test_block_positions_point_at_each_pair_of_unknowns():
     """Every packed entry (c, e) of a block's local triangle points at (cols[c], cols[e]) in the
     lower CSC pattern, −1 above the diagonal; padded columns (a block's first repeated) too."""
-    from bsi_icp.sv.solvers.ipm import _Assembler
+    from bsi_icp.sv.solvers.ipm_newton import NewtonAssembler
 
     g, _, _ = _dense_schur(False)
     assert (g.cols[:, -1:] == g.cols[:, :1]).any()   # some blocks are padded
     P = sp.identity(g.N, format="csr")
-    asm = _Assembler(P, [g], None, g.N)
+    asm = NewtonAssembler(P, [g], None, g.N)
     pos = asm.g_pos[0].reshape(g.k, -1)
     c, e = np.tril_indices(g.nl)
     rows, cols = g.cols[:, c], g.cols[:, e]
@@ -231,23 +233,23 @@ def test_ipm_with_centrality_correctors_matches_clarabel(energy, space, hard):
     ref = get_solver("clarabel").solve(p)
     res = IPMSolver(corr_fill=0.0).solve(p)
     assert res.objective == pytest.approx(ref.objective, rel=1e-5, abs=1e-8)
-    assert res.info["certified"]
+    assert res.certified
 
 
 def test_centrality_correctors_are_taken_and_save_iterations():
     p = instance("aaap", Space("bsi", 1.2))
     plain = IPMSolver(correctors=0, aff_quantile=0.0).solve(p)
     corr = IPMSolver(corr_fill=0.0).solve(p)
-    assert plain.info["correctors"] == 0 and corr.info["correctors"] > 0
+    assert plain.info.correctors == 0 and corr.info.correctors > 0
     assert corr.iterations < plain.iterations
     # below the default fill (this cage's factor is nearly dense but tiny) none are tried
-    assert IPMSolver().solve(p).info["correctors"] == 0
+    assert IPMSolver().solve(p).info.correctors == 0
 
 
 @pytest.mark.parametrize("p", [3, 4, 6])
 def test_block_steps_are_each_blocks_exact_step(p):
     from bsi_icp.sv.solvers import ipm_kernels as kern
-    from bsi_icp.sv.solvers.ipm import _pairs
+    from bsi_icp.sv.solvers.ipm_scaling import pairs
 
     rng = np.random.default_rng(3)
     lam = rng.uniform(0.1, 2.0, (500, p))
@@ -257,7 +259,7 @@ def test_block_steps_are_each_blocks_exact_step(p):
     E = s[:, :, None] * (0.5 * (D + D.transpose(0, 2, 1))) * s[:, None, :]
     emin = np.linalg.eigvalsh(E)[:, 0]
     exact = np.where(emin < 0, np.minimum(1.0, -1.0 / np.minimum(emin, -1e-300)), 1.0)
-    got = kern.block_steps(lam, np.ascontiguousarray(D), _pairs(p))
+    got = kern.block_steps(lam, np.ascontiguousarray(D), pairs(p))
     np.testing.assert_allclose(got, exact, rtol=1e-10)
     assert (got[:50] == 1.0).all() and (got < 1.0).any()
 
@@ -267,7 +269,7 @@ def test_centrality_correction_moves_the_trial_products_into_the_band(p):
     """V = sym((Λ + a s̃)(Λ + a z̃)) = Q diag(v) Qᵀ: the correction is Q diag(c) Qᵀ with
     c = lo − v below lo, max(hi − v, −hi) above hi, 0 between."""
     from bsi_icp.sv.solvers import ipm_kernels as kern
-    from bsi_icp.sv.solvers.ipm import _pairs
+    from bsi_icp.sv.solvers.ipm_scaling import pairs
 
     rng = np.random.default_rng(5)
     k, a, lo, hi = 400, 0.8, 0.1, 10.0
@@ -284,7 +286,7 @@ def test_centrality_correction_moves_the_trial_products_into_the_band(p):
     v, Q = np.linalg.eigh(V)
     c = np.where(v < lo, lo - v, np.where(v > hi, np.maximum(hi - v, -hi), 0.0))
     ref = np.einsum("kab,kb,kcb->kac", Q, c, Q)
-    got = kern.centrality_correction(lam, st, zt, a, lo, hi, _pairs(p))
+    got = kern.centrality_correction(lam, st, zt, a, lo, hi, pairs(p))
     np.testing.assert_allclose(got, ref, atol=1e-10)
     assert np.abs(got[:100]).max() == 0.0 and np.abs(got[100:]).max() > 0.0
 
@@ -292,28 +294,26 @@ def test_centrality_correction_moves_the_trial_products_into_the_band(p):
 def _relaxation_without_tightest(p, full_x, drop):
     """``p`` on the bounds within 5e-2 of their limit at its minimizer, less the ``drop``
     tightest upper and lower ones (the relaxation's minimizer then violates them)."""
-    import dataclasses
-
-    from bsi_icp.sv.solvers.active import _restrict, block_slack
+    from bsi_icp.sv.solvers.active import block_slack, restrict
 
     sl = np.stack(block_slack(p, full_x))
     keep = sl < 5e-2
     for r in range(2):
         near = np.flatnonzero(keep[r])
         keep[r, near[np.argsort(sl[r, near])[:drop]]] = False
-    return dataclasses.replace(p, upper=_restrict(p.upper, keep[0], 1.0), lower=_restrict(p.lower, keep[1], 1.0))
+    return dataclasses.replace(p, upper=restrict(p.upper, keep[0], 1.0), lower=restrict(p.lower, keep[1], 1.0))
 
 
 def test_start_from_a_relaxations_iterate_gives_the_minimizer_in_fewer_iterations():
     p = instance("aaap", Space("bsi", 1.2))
     full = IPMSolver().solve(p)
-    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm={"keep_state": True})
-    state = rel.info["state"]
-    assert state is not None and set(state["blocks"]) == {"upper", "lower"}
-    assert IPMSolver().solve(p).info["state"] is None        # kept only when asked for
-    plain = IPMSolver().solve(p, warm={"x": rel.x})
-    res = IPMSolver().solve(p, warm={"x": rel.x, "state": state})
-    assert res.info["state_start"] is True and res.info["certified"]
+    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm=WarmStart(keep_state=True))
+    state = rel.info.state
+    assert state is not None and set(state.blocks) == {"upper", "lower"}
+    assert IPMSolver().solve(p).info.state is None        # kept only when asked for
+    plain = IPMSolver().solve(p, warm=WarmStart(x=rel.x))
+    res = IPMSolver().solve(p, warm=WarmStart(x=rel.x, state=state))
+    assert res.info.state_start is True and res.certified
     assert res.objective == pytest.approx(full.objective, rel=1e-7)
     assert res.iterations < plain.iterations
 
@@ -321,29 +321,31 @@ def test_start_from_a_relaxations_iterate_gives_the_minimizer_in_fewer_iteration
 def test_a_failing_start_from_an_iterate_is_restarted_from_x():
     p = instance("aaap", Space("bsi", 1.2))
     full = IPMSolver().solve(p)
-    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm={"keep_state": True})
-    state = rel.info["state"]
-    bad = dict(state, blocks={k: (i, S, -Y) for k, (i, S, Y) in state["blocks"].items()})  # duals outside the cone
-    res = IPMSolver().solve(p, warm={"x": rel.x, "state": bad})
-    assert res.info["state_start"] == "failed; restarted from x" and res.info["certified"]
+    rel = IPMSolver().solve(_relaxation_without_tightest(p, full.x, 3), warm=WarmStart(keep_state=True))
+    state = rel.info.state
+    bad = dataclasses.replace(state, blocks={k: (i, S, -Y) for k, (i, S, Y) in state.blocks.items()})  # duals outside the cone
+    res = IPMSolver().solve(p, warm=WarmStart(x=rel.x, state=bad))
+    assert res.info.state_start == "failed; restarted from x" and res.certified
     assert res.objective == pytest.approx(full.objective, rel=1e-7)
 
 
 def test_state_start_keeps_the_held_blocks_and_centres_the_new_ones():
-    from bsi_icp.sv.solvers.ipm import _groups, _state_record, _state_start
+    from bsi_icp.sv.solvers.ipm_blocks import lmi_groups
+    from bsi_icp.sv.solvers.ipm_start import Iterate, record_state, state_start
 
     p = instance("aaap", Space("bsi", 1.2))
     full = IPMSolver().solve(p)
     rel_p = _relaxation_without_tightest(p, full.x, 3)
-    rel = IPMSolver().solve(rel_p, warm={"keep_state": True})
+    rel = IPMSolver().solve(rel_p, warm=WarmStart(keep_state=True))
     x_ref, mag = full.x, 2.5
-    groups = _groups(p, x_ref, 1e-7)
-    st = rel.info["state"]
-    d, S, Y, _, _ = _state_start(st, groups, np.zeros(p.N), np.arange(p.N), x_ref, mag, None, np.zeros(0))
-    assert np.allclose(d, st["x"] - x_ref)
-    mu = st["mu"] / mag
+    groups = lmi_groups(p, x_ref, 1e-7)
+    st = rel.info.state
+    it = state_start(st, groups, np.zeros(p.N), np.arange(p.N), x_ref, mag, None, np.zeros(0))
+    d, S, Y = it.d, it.S, it.Y
+    assert np.allclose(d, st.x - x_ref)
+    mu = st.mu / mag
     for g, Sg, Yg in zip(groups, S, Y):
-        idx, Sk, Yk = st["blocks"][g.kind]
+        idx, Sk, Yk = st.blocks[g.kind]
         held = np.isin(g.idx, idx)
         assert 0 < held.sum() < g.k
         pos = np.searchsorted(idx, g.idx[held])
@@ -351,6 +353,6 @@ def test_state_start_keeps_the_held_blocks_and_centres_the_new_ones():
         assert np.linalg.eigvalsh(Sg[~held])[:, 0].min() >= np.sqrt(mu) * (1 - 1e-9)
         assert np.allclose(Sg[~held] @ Yg[~held], mu * np.eye(g.p), atol=1e-9 * mu)
     # a record of these S, Y returns them
-    again = _state_record(groups, x_ref + d, S, Y, np.zeros(0), np.zeros(0), mu, mag)
-    i0, S0, _ = again["blocks"][groups[0].kind]
+    again = record_state(groups, x_ref + d, Iterate(d, S, Y, np.zeros(0), np.zeros(0)), mu, mag)
+    i0, S0, _ = again.blocks[groups[0].kind]
     assert np.array_equal(i0, np.sort(groups[0].idx)) and np.array_equal(S0, S[0][np.argsort(groups[0].idx)])

@@ -10,6 +10,11 @@ Phase I (Boyd & Vandenberghe §11.4): when the first round is infeasible for the
 the initial guess, the bounds are relaxed by a scalar t (Γ_j + t, γ_j − t) and Algorithm 2
 minimizes t until t < 0, which gives a strictly feasible start.
 
+Enforcement: a round whose result fails its certificate (measured from x,
+:func:`~bsi_icp.sv.step.certify`) is solved again by an exact backend (:func:`exact_backend`);
+a round still uncertified is not accepted and ends the run, which returns the last certified
+iterate when there is one and is marked uncertified otherwise (``Alg2Result.certified``).
+
 eqc (eq. 15): the τ-feasibility problem at bound k, solved by Algorithm 2; k is reset to the
 measured maximal conformal distortion (the paper's rule) or bisected between the best measured
 maximum and the largest k where no map was found.
@@ -24,14 +29,24 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import InfeasibleError
+from ..errors import InfeasibleError, SolverError
 from .polar import closest_rotation
-from .step import Bound, StepProblem, StepResult, pad_columns
+from .solvers.base import StepSolver, WarmStart
+from .step import Bound, StepCertificate, StepProblem, StepResult, certify, pad_columns
 
 
 @dataclass
 class Alg2Result:
-    """Output of :func:`algorithm2`: the last iterate, its problem and the per-round history."""
+    """Output of :func:`algorithm2`: the last accepted iterate, its problem and the history.
+
+    ``x (N,)``; ``problem``: the round built from x's rotations; ``history``: one dict per
+    round; ``solver_state``: the :class:`~bsi_icp.sv.solvers.base.WarmStart` of the last
+    solve; ``interrupted``: a Ctrl-C ended the run (``keep_on_interrupt``), x is the last
+    accepted round's (from eqc: the loop was stopped after this, its best map).
+    ``certificate``: x's certificate for the round that produced it (or for the first round,
+    for x0); ``certified`` is its verdict. ``failed_round``: the round whose result failed its
+    certificate also after the exact re-solve (the run stopped there), or None.
+    """
 
     x: np.ndarray
     problem: StepProblem
@@ -39,29 +54,61 @@ class Alg2Result:
     converged: bool = False
     phase1_rounds: int = 0
     solver_state: object = None
-    # a Ctrl-C ended the run (``keep_on_interrupt``): x is the last accepted round's (from eqc:
-    # the loop was stopped after this, its best map)
     interrupted: bool = False
+    certificate: StepCertificate | None = None
+    failed_round: int | None = None
+
+    @property
+    def certified(self) -> bool:
+        return self.certificate is not None and self.certificate.certified
 
     @property
     def objective(self) -> float:
         return self.history[-1]["objective"] if self.history else float("nan")
 
 
-def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver, *,
+def exact_backend(solver) -> StepSolver:
+    """The backend that re-solves a round whose result ``solver`` could not certify: clarabel,
+    with tighter tolerances when ``solver`` is clarabel itself."""
+    from .solvers.clarabel import ClarabelSolver
+
+    if getattr(solver, "name", "") == "clarabel":
+        return ClarabelSolver(tol=1e-10, max_iter=400)
+    return ClarabelSolver()
+
+
+def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver: StepSolver, *,
                max_rounds: int = 20, eps: float = 1e-4, ftol: float = 1e-9,
-               callback: Callable[[dict], None] | None = None, warm=None,
-               phase1: bool = True, keep_on_interrupt: bool = False) -> Alg2Result:
+               callback: Callable[[dict], None] | None = None, warm: WarmStart | None = None,
+               phase1: bool = True, keep_on_interrupt: bool = False,
+               exact: StepSolver | None = None) -> Alg2Result:
     """Run Algorithm 2 from ``x0``.
 
-    ``make_round(R)`` returns the StepProblem for rotations ``R (m, d, d)``; ``solver`` has
-    ``solve(problem, warm=None) -> StepResult`` (``result.info['warm']`` is passed on).
-    Stops when the largest Frobenius change of a block is ≤ ``eps``, when the objective
-    decreases by less than ``ftol`` relative, or after ``max_rounds``. A round whose
-    objective is larger than the previous one beyond solver tolerance is rejected and ends
-    the run (this never happens with an exact backend; it guards approximate ones).
-    ``keep_on_interrupt``: a KeyboardInterrupt after the first accepted round ends the run with
-    the last accepted round's x (``interrupted`` set); otherwise, or before it, it propagates.
+    Parameters
+    ----------
+    make_round : callable
+        ``make_round(R)`` returns the StepProblem for rotations ``R (m, d, d)``.
+    x0 : ndarray (N,)
+        The start.
+    solver : StepSolver
+        Solves each round; its ``result.warm`` starts the next round's solve.
+    max_rounds, eps, ftol
+        Stop when the largest Frobenius change of a block is ≤ ``eps``, when the objective
+        decreases by less than ``ftol`` relative, or after ``max_rounds``.
+    warm : WarmStart, optional
+        The first round's warm start (default: from x0).
+    keep_on_interrupt : bool
+        A KeyboardInterrupt after the first accepted round ends the run with the last accepted
+        round's x (``interrupted`` set); otherwise, or before it, it propagates.
+    exact : StepSolver, optional
+        Re-solves a round whose result fails its certificate (default :func:`exact_backend`).
+
+    Returns
+    -------
+    Alg2Result
+        A round is accepted when its x is certified and its objective is not larger than the
+        previous round's beyond solver tolerance (an exact backend never increases it; the
+        check guards approximate ones). The first round not accepted ends the run.
     """
     x = np.asarray(x0, dtype=float).copy()
     probe = make_round(None)
@@ -70,22 +117,31 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
     history, prev_obj, converged, n_phase1 = [], None, False, 0
     state = warm
     interrupted = False
+    cert, failed = None, None
     for rnd in range(max_rounds):
         try:
-            step = _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1)
+            step = _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1, exact)
         except KeyboardInterrupt:
             if not (keep_on_interrupt and any(h["accepted"] for h in history)):
                 raise
             interrupted = True
             break
-        entry, res, A_new, n1 = step
+        entry, res, A_new, n1, prob = step
         n_phase1 += n1
-        state = res.info.get("warm")
         history.append(entry)
+        if res.certified:   # an uncertified x is no start for the next solve
+            state = res.warm
         if not entry["accepted"]:
+            if not res.certified:
+                failed = rnd
+                if rnd == 0:
+                    # no round was certified: x0 itself may be, for the first round's bounds
+                    x0_cert = certify(prob, x, res.certificate.tol)
+                    x, cert = (x, x0_cert) if x0_cert.certified else (res.x, res.certificate)
             break
         obj = res.objective
         x, A = res.x, A_new
+        cert = res.certificate
         if callback is not None:
             callback(entry)
         small_gain = prev_obj is not None and prev_obj - obj <= ftol * max(1.0, abs(prev_obj))
@@ -95,19 +151,34 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
             converged = True
             break
     final = make_round(R)
-    return Alg2Result(x, final, history, converged, n_phase1, state, interrupted)
+    return Alg2Result(x, final, history, converged, n_phase1, state, interrupted, cert, failed)
 
 
-def _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1):
+def _certified_solve(solver, exact, prob: StepProblem, warm: WarmStart | None) -> tuple[StepResult, bool]:
+    """``solver``'s result for ``prob``, or the exact backend's when the first fails its
+    certificate. Returns (result, whether the exact backend was asked)."""
+    res = solver.solve(prob, warm=warm)
+    if res.certified:
+        return res, False
+    exact = exact if exact is not None else exact_backend(solver)
+    try:
+        again = exact.solve(prob, warm=WarmStart(x=res.x))
+    except SolverError:
+        return res, True
+    again.backend = f"{res.backend}>{again.backend}"
+    return (again if again.certified or again.certificate.worst < res.certificate.worst else res), True
+
+
+def _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1, exact):
     """One round of Algorithm 2 from rotations R; changes nothing outside. Returns (history
-    entry, solver result, its blocks, phase-I rounds)."""
+    entry, solver result, its blocks, phase-I rounds, the round's problem)."""
     n_phase1 = 0
     prob = make_round(R)
     t0 = time.perf_counter()
     try:
         # the first round is solved relative to the start x (a reference point for the shifted
         # forms of the exact backends), later ones from the previous round's solver state
-        res: StepResult = solver.solve(prob, warm=state if state is not None else {"x": x})
+        res, resolved = _certified_solve(solver, exact, prob, state if state is not None else WarmStart(x=x))
     except InfeasibleError:
         if rnd > 0 or not phase1:
             raise
@@ -115,19 +186,26 @@ def _round(rnd, make_round, R, A, x, solver, state, prev_obj, phase1):
         A = prob.blocks(x)
         R = closest_rotation(A)
         prob = make_round(R)
-        res = solver.solve(prob, warm=None)
+        res, resolved = _certified_solve(solver, exact, prob, None)
     obj = res.objective
     A_new = prob.blocks(res.x)
     change = float(np.max(np.linalg.norm(A_new - A, axis=(1, 2)))) if len(A) else 0.0
     tol = 1e-7 * max(1.0, abs(prev_obj)) if prev_obj is not None else 0.0
-    accepted = not (prev_obj is not None and obj > prev_obj + tol)
-    return _entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=accepted), res, A_new, n_phase1
+    accepted = res.certified and not (prev_obj is not None and obj > prev_obj + tol)
+    entry = _entry(rnd, obj, change, res, time.perf_counter() - t0, accepted=accepted, resolved=resolved)
+    return entry, res, A_new, n_phase1, prob
 
 
-def _entry(rnd, obj, change, res, seconds, accepted) -> dict:
-    return {"round": rnd, "objective": float(obj), "max_change": change, "backend": res.backend,
-            "iterations": int(res.iterations), "seconds": seconds, "accepted": accepted,
-            **{k: v for k, v in res.info.items() if k in ("worst_violation", "certified", "fallback")}}
+def _entry(rnd, obj, change, res, seconds, accepted, resolved) -> dict:
+    e = {"round": rnd, "objective": float(obj), "max_change": change, "backend": res.backend,
+         "iterations": int(res.iterations), "seconds": seconds, "accepted": accepted,
+         "worst_violation": float(res.worst_violation), "certified": bool(res.certified)}
+    if resolved:
+        e["resolved"] = True
+    fallback = getattr(res.info, "fallback", None)
+    if fallback is not None:
+        e["fallback"] = fallback
+    return e
 
 
 # -------------------------------------------------------------------------------- phase I
@@ -168,7 +246,7 @@ def phase_one(problem: StepProblem, x0: np.ndarray, solver, make_round, max_roun
     for rnd in range(max_rounds):
         R = closest_rotation(problem.blocks(x[:-1]))
         relaxed = relax(make_round(R))
-        res = solver.solve(relaxed, warm={"x": x})
+        res = solver.solve(relaxed, warm=WarmStart(x=x))
         t = res.x[-1]
         x = res.x
         if t < -margin:

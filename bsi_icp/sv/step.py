@@ -174,18 +174,88 @@ class StepProblem:
         return max(r["eq"], r["ineq"], r["upper"], r["lower"])
 
 
+CERT_TOL = 1e-9  # relative residual a certified x may leave (the backends' margins cover it)
+
+
+@dataclass(frozen=True)
+class StepCertificate:
+    """The residuals of x against a StepProblem's constraints, measured from x alone.
+
+    ``eq``, ``ineq``, ``upper``, ``lower``, ``sigma_lower`` and ``min_det`` as in
+    :meth:`StepProblem.residuals` (relative for the block bounds; ``min_det`` is +inf without
+    lower bounds). x is certified when every residual is ≤ ``tol`` and every lower-bounded
+    block has det A_j > 0: then σmax(A_j) ≤ Γ_j(1 + tol) and σmin(A_j) ≥ γ_j(1 − tol) with
+    A_j orientation-preserving, on every bounded block.
+    """
+
+    eq: float
+    ineq: float
+    upper: float
+    lower: float
+    sigma_lower: float
+    min_det: float
+    tol: float = CERT_TOL
+
+    @property
+    def worst(self) -> float:
+        """The largest residual."""
+        return max(self.eq, self.ineq, self.upper, self.lower, self.sigma_lower)
+
+    @property
+    def certified(self) -> bool:
+        w = self.worst
+        return bool(np.isfinite(w) and w <= self.tol and self.min_det > 0)
+
+    def with_tol(self, tol: float) -> "StepCertificate":
+        return dataclasses.replace(self, tol=float(tol))
+
+
+def certify(problem: StepProblem, x: np.ndarray, tol: float = CERT_TOL,
+            measures: dict | None = None) -> StepCertificate:
+    """The :class:`StepCertificate` of ``x (N,)`` for ``problem`` at relative tolerance ``tol``
+    (``measures``: :meth:`StepProblem.block_measures` at x, when already computed)."""
+    r = problem.residuals(x, measures)
+    return StepCertificate(eq=r["eq"], ineq=r["ineq"], upper=r["upper"], lower=r["lower"],
+                       sigma_lower=r["sigma_lower"], min_det=r["min_det"], tol=float(tol))
+
+
 @dataclass
 class StepResult:
-    """What a backend returns: the minimizer and how it was found."""
+    """What a backend returns: the minimizer x (N,), its objective, and how it was found.
+
+    ``certificate`` is measured from x (:func:`certify`); ``status`` is "solved" only when it
+    holds (a backend that reports "solved" for an x that fails it gets "uncertified").
+    ``warm`` is what a later solve of the next round starts from
+    (:class:`bsi_icp.sv.solvers.base.WarmStart`); ``info`` the backend's diagnostics
+    (a :class:`bsi_icp.sv.solvers.base.SolveInfo`).
+    """
 
     x: np.ndarray
     objective: float
     status: str
     backend: str
+    certificate: StepCertificate
     build_s: float = 0.0
     solve_s: float = 0.0
     iterations: int = 0
-    info: dict = field(default_factory=dict)
+    warm: object = None
+    info: object = None
+
+    def __post_init__(self):
+        if self.status == "solved" and not self.certificate.certified:
+            self.status = "uncertified"
+
+    @property
+    def certified(self) -> bool:
+        return self.certificate.certified
+
+    @property
+    def worst_violation(self) -> float:
+        return self.certificate.worst
+
+    @property
+    def min_det(self) -> float:
+        return self.certificate.min_det
 
 
 # ---------------------------------------------------------------------------------------

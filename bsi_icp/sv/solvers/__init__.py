@@ -1,4 +1,5 @@
-"""Backends for :class:`~bsi_icp.sv.step.StepProblem`: each has ``solve(problem, warm=None)``.
+"""Backends for :class:`~bsi_icp.sv.step.StepProblem`: each is a :class:`.base.StepSolver`,
+``solve(problem, warm=None) -> StepResult`` with a certificate measured from x.
 
 ``active``    exact: the structured interior point (``ipm``) on a working set of blocks, grown
               until every block holds (``active:clarabel`` for clarabel inside)
@@ -12,12 +13,28 @@
 from __future__ import annotations
 
 from ...errors import ConfigError
+from .base import SolveInfo, StepSolver, WarmStart, WorkingSet  # noqa: F401
 
 BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct", "ipm")
 
 
-def get_solver(name: str = "clarabel", **options):
-    """A solver object by name; ``cvxpy:SOLVER`` picks cvxpy's conic solver."""
+def get_solver(name: str = "clarabel", **options) -> StepSolver:
+    """A backend by name.
+
+    Parameters
+    ----------
+    name : str
+        One of ``BACKENDS``; ``cvxpy:SOLVER`` picks cvxpy's conic solver (``cvxpy:SCS``) and
+        ``active:INNER`` the active set's inner backend (``active:clarabel``).
+    **options
+        Fields of the backend's settings dataclass by name (``IPMSettings``, …); for
+        ``active``, fields it does not have go to its inner backend.
+
+    Returns
+    -------
+    StepSolver
+        The backend, with ``solve(problem, warm=None) -> StepResult``.
+    """
     base, _, sub = name.partition(":")
     if base == "clarabel":
         from .clarabel import ClarabelSolver

@@ -23,8 +23,8 @@ when the objective does not involve the re-fitted extras (bsi, bcd), its value e
 the relaxation, which is a lower bound of the full problem. When it does (lscm's Γ_j, γ_j,
 eqc's τ), the loop keeps adding blocks until the relaxation itself is feasible, which again
 makes it optimal. The blocks within ``seed_slack`` (relative) of their bound at the solution
-are returned in ``info['warm']`` (``(2, m)`` bool: upper, lower) and seed the next round's
-working set.
+are returned in ``warm.working`` (:class:`.base.WorkingSet`, ``(2, m)`` bool: upper, lower) and
+seed the next round's working set.
 
 The returned point is certified from x (``problem.residuals``); bounds are tightened by a
 relative ``margin`` in the sub-solves so that the inner solver's tolerance cannot leave a
@@ -33,13 +33,16 @@ block outside its bound.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..step import Bound, StepProblem, StepResult
-from .ipm import lower_rotations, mean_turn
+from ..step import Bound, StepProblem, StepResult, certify
+from .base import SolveInfo, WarmStart, WorkingSet, as_warm, settings_of
+from .ipm_start import lower_rotations, mean_turn
 
 
 def block_slack(problem: StepProblem, x: np.ndarray, measures: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -76,12 +79,62 @@ def _as_pair(mask, m: int) -> np.ndarray:
     return np.broadcast_to(mask, (2, m)).copy() if mask.shape == (m,) else mask.copy()
 
 
-def _restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
+def restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
     """The bound on the blocks of ``keep`` (bool over all blocks), scaled by ``factor``."""
     if b is None:
         return None
     sel = keep[b.idx]
     return Bound(b.idx[sel], sp.csr_matrix(b.G[sel] * factor), b.g0[sel] * factor)
+
+
+@dataclass(frozen=True)
+class ActiveSettings:
+    """Settings of :class:`ActiveSetSolver`.
+
+    ``inner``: the backend of the relaxations (a :func:`~bsi_icp.sv.solvers.get_solver` name;
+    "clarabel" or "ipm"), with ``inner_options`` (its settings' fields by name, as pairs).
+    ``margin``: relative tightening of the bounds in the relaxations; ``near``: a bound within
+    this relative slack joins the working set; ``cert_tol``: the certificate's relative
+    residual; ``max_outer``: relaxations per solve; ``grow``: the fraction of the blocks added
+    besides the violated and near ones (the next-closest bounds); ``seed_slack`` and
+    ``seed_band``: the slacks below which a bound is returned as tight, and in the seed band;
+    ``full_frac``: a working set above this fraction of one bound's blocks becomes every block
+    of both (the inner solve costs about the same, and a second relaxation is saved);
+    ``cold_turn``: rotations that turned by more than this (mean, radians) since the warm
+    iterate's round start the first relaxation from further inside; ``state_viol``: a
+    relaxation whose minimizer violates a bound by more than this (relative) hands the next one
+    its minimizer, not its interior iterate; ``resolve_tol``: the certificate's relative
+    residual for the full problem, solved when the working set's result fails its own.
+    """
+
+    inner: str = "ipm"
+    inner_options: tuple = ()
+    margin: float = 1e-7
+    near: float = 1e-3
+    cert_tol: float = 1e-9
+    max_outer: int = 30
+    grow: float = 0.02
+    seed_slack: float = 1e-2
+    full_frac: float = 0.5
+    seed_band: float = 5e-2
+    cold_turn: float = 0.3
+    state_viol: float = 0.2
+    resolve_tol: float = 1e-7
+
+
+@dataclass
+class ActiveInfo(SolveInfo):
+    """``active``: bounds in the final working set; ``blocks``: bounds of the problem;
+    ``solves``: relaxations solved; ``fallbacks``: inner solves handed to clarabel (over the
+    solver's life); ``tight``: bounds within ``seed_slack`` at the solution; ``full_resolve``:
+    the working-set result failed its certificate and the full problem was solved."""
+
+    active: int = 0
+    blocks: int = 0
+    solves: int = 0
+    fallbacks: int = 0
+    tight: int = 0
+    full_resolve: bool = False
 
 
 class _WholeProblem:
@@ -99,31 +152,26 @@ class ActiveSetSolver:
 
     name = "active"
 
-    def __init__(self, inner: str = "ipm", margin: float = 1e-7, near: float = 1e-3,
-                 cert_tol: float = 1e-9, max_outer: int = 30, grow: float = 0.02, seed_slack: float = 1e-2,
-                 full_frac: float = 0.5, seed_band: float = 5e-2, cold_turn: float = 0.3, state_viol: float = 0.2,
-                 **inner_options):
+    def __init__(self, settings: ActiveSettings | None = None, **overrides):
         from . import get_solver
 
-        self.inner = get_solver(inner, **inner_options)
+        known = set(ActiveSettings.__dataclass_fields__)
+        inner_opts = {k: v for k, v in overrides.items() if k not in known}
+        named = {k: v for k, v in overrides.items() if k in known}
+        if inner_opts:  # the inner backend's settings by name
+            named["inner_options"] = tuple(sorted(inner_opts.items()))
+        self.settings = cfg = settings_of(ActiveSettings, settings, named)
+        self.inner = get_solver(cfg.inner, **dict(cfg.inner_options))
         # the structured interior point cannot take general equalities and may stall on a
-        # degenerate round: clarabel then solves that relaxation (counted in info['fallbacks'])
-        self.exact = get_solver("clarabel") if inner != "clarabel" else None
+        # degenerate round: clarabel then solves that relaxation (counted in info.fallbacks)
+        self.exact = get_solver("clarabel") if cfg.inner != "clarabel" else None
         self.fallbacks = 0
-        self.margin, self.near, self.cert_tol = margin, near, cert_tol
-        self.max_outer, self.grow, self.seed_slack = max_outer, grow, seed_slack
-        self.seed_band, self.cold_turn, self.state_viol = seed_band, cold_turn, state_viol
-        # a working set above this fraction of the blocks of one bound becomes every block of
-        # both: the inner solve costs about the same (the factor is over every vertex either
-        # way), and a second relaxation for the violators left out is saved
-        self.full_frac = full_frac
 
     # ------------------------------------------------------------------ pieces
     def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
-        import dataclasses
-
-        return dataclasses.replace(p, upper=_restrict(p.upper, keep[0], 1.0 - self.margin),
-                                   lower=_restrict(p.lower, keep[1], 1.0 + self.margin))
+        margin = self.settings.margin
+        return dataclasses.replace(p, upper=restrict(p.upper, keep[0], 1.0 - margin),
+                                   lower=restrict(p.lower, keep[1], 1.0 + margin))
 
     def _extras(self, p: StepProblem) -> np.ndarray:
         """Columns of x outside U that some bound depends on."""
@@ -145,7 +193,7 @@ class ActiveSetSolver:
         fixed = x.copy()
         fixed[ecols] = 0.0
         rows, rhs = [], []
-        shrink_up, grow_lo = 1.0 - self.margin, 1.0 + self.margin
+        shrink_up, grow_lo = 1.0 - self.settings.margin, 1.0 + self.settings.margin
         if p.upper is not None and len(p.upper.idx):
             Ge = sp.csr_matrix(p.upper.G)[:, ecols] * shrink_up
             base = (p.upper.G @ fixed + p.upper.g0) * shrink_up
@@ -195,7 +243,7 @@ class ActiveSetSolver:
         there, so the working set only adds solves; the inner solver takes the whole problem."""
         return _WholeProblem(self)
 
-    def _inner_solve(self, p: StepProblem, warm):
+    def _inner_solve(self, p: StepProblem, warm: WarmStart | None) -> StepResult:
         from ...errors import SolverError
 
         try:
@@ -207,8 +255,10 @@ class ActiveSetSolver:
             return self.exact.solve(p, warm=warm)
 
     # -------------------------------------------------------------------- solve
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
+        cfg = self.settings
         t0 = time.perf_counter()
+        warm = as_warm(warm)
         m = problem.m
         has = _has_bounds(problem)          # (2, m): upper and lower bounds that exist
         keep = np.zeros((2, m), dtype=bool)
@@ -216,33 +266,32 @@ class ActiveSetSolver:
         # problem), and those close to it at the warm x in this one. Not the previous working
         # set: it only grows, and once the bounds loosen (k rises between ICP iterations) most
         # of it is slack; a solve on |S| blocks costs about |S|/m of a full one.
-        if isinstance(warm, dict) and warm.get("m") == m:
-            tight = _as_pair(warm.get("tight", warm.get("active", keep)), m)
-            # a wider band when some block was tight: one relaxation instead of two (17 010
-            # tets, warm bench rounds: 5 250 tets in 1 solve, 4.4-5.7 s, against 2 900 + the
-            # violators in 2 solves, 6.8-7.6 s); none when none was: one sparse solve then
-            keep |= _as_pair(warm.get("band", tight), m) if tight.any() else tight
-        if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
-            keep |= np.stack(block_slack(problem, warm["x"])) < self.near
+        ws = warm.working
+        if ws is not None and ws.m == m:
+            tight = _as_pair(ws.tight, m)
+            # a wider band when some block was tight: one relaxation instead of two; none when
+            # none was: one sparse solve then
+            keep |= _as_pair(ws.band, m) if tight.any() else tight
+        x_prev = warm.x_for(problem)
+        if x_prev is not None:
+            keep |= np.stack(block_slack(problem, x_prev)) < cfg.near
         keep &= has
         ecols = self._extras(problem)
         iters, solves, x = 0, 0, None
-        tol = self.cert_tol
-        x_prev = warm["x"] if isinstance(warm, dict) and len(warm.get("x", ())) == problem.N else None
+        tol = cfg.cert_tol
         # the first relaxation starts from the round's warm iterate, from further inside when
         # the rotations turned far since its round; one that follows the unconstrained QP
         # starts from the warm iterate too, with the cold start's floor; later ones from the
         # previous relaxation's minimizer
         x0 = x_prev
-        inner_warm = {"x": x_prev} if x_prev is not None else None
-        if inner_warm is not None and mean_turn(problem, warm.get("R")) > self.cold_turn:
-            inner_warm["start_shift"] = 0.5
-        for outer in range(self.max_outer):
+        inner_warm = WarmStart(x=x_prev) if x_prev is not None else None
+        if inner_warm is not None and mean_turn(problem, warm.R) > cfg.cold_turn:
+            inner_warm.start_shift = 0.5
+        for outer in range(cfg.max_outer):
             # a bound kept on more than full_frac of its blocks: the relaxation becomes the full
             # problem (the factor then has the full pattern, and the other bound's LMIs cost less
-            # than the second relaxation they would save: 4 752-tet cold round, every upper LMI
-            # and the lower ones added as they bind, 45 iterations in 2 relaxations, against 19)
-            if np.any(keep.sum(axis=1) > self.full_frac * has.sum(axis=1)):
+            # than the second relaxation they would save)
+            if np.any(keep.sum(axis=1) > cfg.full_frac * has.sum(axis=1)):
                 keep = has.copy()
             full = np.array_equal(keep, has)
             if not keep.any() and self._qp_ok(problem, ecols):
@@ -250,22 +299,17 @@ class ActiveSetSolver:
 
                 x = qp_minimizer(problem)  # no block kept: an equality-constrained QP in U
                 # the next relaxation starts from the round's warm iterate (feasible), not from
-                # this QP minimizer (which violates the blocks that will be added): 4 752 tets,
-                # all blocks, 18 iterations against 23
-                inner_warm = {"x": x0, "start_shift": 0.5} if x0 is not None else None
+                # this QP minimizer (which violates the blocks that will be added)
+                inner_warm = WarmStart(x=x0, start_shift=0.5) if x0 is not None else None
             else:
                 # a relaxation that may be followed by another keeps an interior iterate, and the
-                # next one starts there with the blocks it adds (``ipm``'s ``state_gap``: 5
-                # iterations against 10 on the 64 680-tet bench round that needs two)
-                w = dict(inner_warm or {}, keep_state=not full)
+                # next one starts there with the blocks it adds (``ipm``'s ``state_gap``)
+                w = (inner_warm or WarmStart()).replace(keep_state=not full)
                 res = self._inner_solve(self._relaxation(problem, keep), w)
                 iters += res.iterations
                 x = res.x
-                inner_warm = {"x": x}
-                if res.info.get("state") is not None:
-                    inner_warm["state"] = res.info["state"]
+                inner_warm = WarmStart(x=x, state=getattr(res.info, "state", None))
             solves += 1
-            x_prev = x
             if full:
                 break
             scale = 1e-9 * max(1.0, abs(problem.objective(x)))
@@ -280,15 +324,12 @@ class ActiveSetSolver:
             viol = slack < -tol
             if not viol.any():
                 break  # the relaxation's own minimizer is feasible: optimal
-            if inner_warm is not None and -float(slack.min()) > self.state_viol:
-                # far outside a bound, the iterate is a worse start than the minimizer (a 144-tet
-                # test cage: 20 iterations against 13 at a relative violation of 1.4, 9 and 11
-                # against 10 near 1e-1, 7-8 against 8-10 at 1e-2 to 3e-2; the teeth
-                # registration's second relaxations start from violations of 1e-2 to 6e-2)
-                inner_warm.pop("state", None)
-            add = (viol | (slack < self.near)) & ~keep
+            if inner_warm is not None and -float(slack.min()) > cfg.state_viol:
+                # far outside a bound, the iterate is a worse start than the minimizer
+                inner_warm.state = None
+            add = (viol | (slack < cfg.near)) & ~keep
             rest = np.where(keep | add, np.inf, slack).ravel()
-            extra = int(self.grow * m)
+            extra = int(cfg.grow * m)
             if extra:  # also take the next-closest bounds, so that the loop ends in a few solves
                 order = np.argsort(rest)[:extra]
                 add.ravel()[order[rest[order] < 0.05]] = True
@@ -296,28 +337,24 @@ class ActiveSetSolver:
                 add = has & ~keep
             keep |= add
         meas = problem.block_measures(x)
-        r = problem.residuals(x, meas)
-        worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
-        certified = worst <= self.cert_tol and r["min_det"] > 0
-        if not certified:
+        cert = certify(problem, x, cfg.cert_tol, meas)
+        full_resolve = not cert.certified
+        if full_resolve:
             # the relaxation with every block is the full problem: solve it as is
             res = self._inner_solve(problem, None)
             solves += 1
             x = res.x
             meas = problem.block_measures(x)
-            r = problem.residuals(x, meas)
-            worst = max(r["eq"], r["ineq"], r["upper"], r["lower"], r["sigma_lower"])
-            certified = worst <= 1e-7 and r["min_det"] > 0
+            cert = certify(problem, x, cfg.resolve_tol, meas)
             keep = has.copy()
         slack = np.stack(block_slack(problem, x, meas))
-        tight = slack < self.seed_slack
-        band = slack < self.seed_band
+        tight = slack < cfg.seed_slack
+        band = slack < cfg.seed_band
         t1 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
-                          build_s=0.0, solve_s=t1 - t0, iterations=iters,
-                          info={"worst_violation": worst, "min_det": r["min_det"], "certified": bool(certified),
-                                "active": int(keep.sum()), "blocks": int(has.sum()), "solves": solves,
-                                "fallbacks": self.fallbacks,
-                                "tight": int(tight.sum()),
-                                "warm": {"m": m, "active": keep.copy(), "tight": tight, "band": band,
-                                         "x": x.copy(), "R": lower_rotations(problem)}})
+                          certificate=cert, build_s=0.0, solve_s=t1 - t0, iterations=iters,
+                          warm=WarmStart(x=x.copy(), R=lower_rotations(problem),
+                                         working=WorkingSet(m=m, active=keep.copy(), tight=tight, band=band)),
+                          info=ActiveInfo(active=int(keep.sum()), blocks=int(has.sum()), solves=solves,
+                                          fallbacks=self.fallbacks, tight=int(tight.sum()),
+                                          full_resolve=full_resolve))

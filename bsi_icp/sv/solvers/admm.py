@@ -32,11 +32,12 @@ Certificate: ADMM ends slightly infeasible. The returned x is measured with
 ``problem.residuals`` (σmax vs Γ, λmin(sym RᵀA) vs γ, eq, ineq, det). The solve runs on bounds
 tightened by a relative ``margin``; if the measured worst violation is still > ``cert_tol`` or
 a det ≤ 0, the margin grows past the measured violation and the solve is repeated warm; if that
-fails too, the exact backend (clarabel) solves the problem and ``info['fallback']`` says so.
+fails too, the exact backend (clarabel) solves the problem and ``info.fallback`` says so.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -48,7 +49,8 @@ from scipy.sparse.csgraph import connected_components
 
 from ...errors import InfeasibleError
 from .. import sets
-from ..step import StepProblem, StepResult
+from ..step import StepProblem, StepResult, certify
+from .base import SolveInfo, WarmStart, as_warm, settings_of
 
 
 # ------------------------------------------------------------------------------------------
@@ -249,10 +251,10 @@ def _local_numpy(a, b, idx, z, u, alpha, omega, wblk, acc, d, R=None):
 # ------------------------------------------------------------------------------------------
 # The solver
 # ------------------------------------------------------------------------------------------
-class AdmmSolver:
-    """``solve(problem, warm=None) -> StepResult`` by structured ADMM with a certificate.
+@dataclass(frozen=True)
+class AdmmSettings:
+    """Settings of :class:`AdmmSolver`.
 
-    Options (all named, all with defaults):
       eps_abs, eps_rel   OSQP-style stopping tolerances (absolute on block entries, relative
                          for the dual residual); eps_prim_rel relative for the primal one,
                          kept small because the primal residual is what the margin must cover
@@ -263,37 +265,104 @@ class AdmmSolver:
       adaptive_rho       residual balancing every ``check_every`` iterations; refactor when ρ
                          moves by more than ``rho_refactor``×
       margin             initial relative tightening of the block bounds and inequalities
-      cert_tol           certified worst relative violation (default 1e-9)
+      cert_tol           certified worst relative violation
       repair_tries       tightened warm re-solves before the exact fallback
       repair_obj_tol     largest relative objective increase accepted from the line-search
                          repair toward the warm start x (used when that x is strictly feasible)
-      threads            numba threads for the local step (None: 1 below 20k blocks, where
-                         thread start-up and spinning cost more than they save, else all)
+      threads            numba threads for the local step (None: 1 below 20k blocks, else all)
       anderson           memory of the safeguarded Anderson acceleration of the (z, u)
-                         fixed-point map (Zhang et al. 2019); 0 turns it off
+                         fixed-point map (Zhang et al. 2019); 0 turns it off; anderson_reg its
+                         relative Tikhonov regularization
       fallback           exact backend name, or None to return uncertified results as such
+      use_numba          compiled local steps (3×3 blocks); verbose prints progress;
+                         cache_size the problem structures (factors) kept
+    """
+
+    eps_abs: float = 1e-7
+    eps_rel: float = 1e-5
+    eps_prim_rel: float = 1e-7
+    max_iter: int = 6000
+    time_limit: float | None = None
+    rho: float | None = None
+    alpha: float = 1.6
+    sigma: float = 1e-6
+    omega: float = 1.0
+    adaptive_rho: bool = True
+    rho_refactor: float = 5.0
+    check_every: int = 10
+    margin: float = 1e-6
+    cert_tol: float = 1e-9
+    repair_tries: int = 3
+    fallback: str | None = "clarabel"
+    use_numba: bool = True
+    verbose: bool = False
+    cache_size: int = 2
+    anderson: int = 0
+    anderson_reg: float = 1e-10
+    threads: int | None = None
+    repair_obj_tol: float = 2e-5
+
+
+@dataclass
+class AdmmState:
+    """ADMM's iterate for a warm start of the same structure (``structure_id``): the block
+    copies and scaled duals ``z_up, u_up (k_up, d²+1)``, ``z_lo, u_lo (k_lo, d²+1)``, the
+    inequality rows' ``z_in, u_in (r,)`` and the penalty ``rho``; ``factor_s`` and
+    ``factorizations``: the factorizations of the run that produced it; ``anderson``:
+    (accepted, rejected) Anderson steps, or None."""
+
+    structure_id: int
+    z_up: np.ndarray
+    u_up: np.ndarray
+    z_lo: np.ndarray
+    u_lo: np.ndarray
+    z_in: np.ndarray
+    u_in: np.ndarray
+    rho: float
+    factor_s: float = 0.0
+    factorizations: int = 0
+    anderson: tuple | None = None
+
+
+@dataclass
+class AdmmAttempt:
+    """One ADMM run at relative ``margin``: its iterations, whether it met the stopping rule,
+    and the certificate's worst residual and min det at its x."""
+
+    margin: float
+    iterations: int
+    converged: bool
+    worst_violation: float
+    min_det: float
+
+
+@dataclass
+class AdmmInfo(SolveInfo):
+    """``attempts``: the ADMM runs (:class:`AdmmAttempt`); ``repair``: "line_search" when x is
+    the repair toward the warm start (at ``theta``); ``fallback``: the exact backend that solved
+    the problem instead, or None; ``admm_iterations``: all runs' iterations; ``rho``,
+    ``margin``: the last run's; ``factor_s``, ``factorizations``: its factorizations."""
+
+    attempts: list = field(default_factory=list)
+    repair: str | None = None
+    theta: float | None = None
+    fallback: str | None = None
+    admm_iterations: int = 0
+    rho: float | None = None
+    margin: float | None = None
+    factor_s: float = 0.0
+    factorizations: int = 0
+
+
+class AdmmSolver:
+    """``solve(problem, warm=None) -> StepResult`` by structured ADMM with a certificate
+    (settings: :class:`AdmmSettings`, whole or by field name).
     """
 
     name = "admm"
 
-    def __init__(self, eps_abs: float = 1e-7, eps_rel: float = 1e-5, eps_prim_rel: float = 1e-7,
-                 max_iter: int = 6000,
-                 time_limit: float | None = None, rho: float | None = None, alpha: float = 1.6,
-                 sigma: float = 1e-6, omega: float = 1.0, adaptive_rho: bool = True,
-                 rho_refactor: float = 5.0, check_every: int = 10, margin: float = 1e-6,
-                 cert_tol: float = 1e-9, repair_tries: int = 3, fallback: str | None = "clarabel",
-                 use_numba: bool = True, verbose: bool = False, cache_size: int = 2,
-                 anderson: int = 0, anderson_reg: float = 1e-10, threads: int | None = None,
-                 repair_obj_tol: float = 2e-5):
-        self.eps_abs, self.eps_rel, self.max_iter, self.time_limit = eps_abs, eps_rel, max_iter, time_limit
-        self.eps_prim_rel = eps_prim_rel
-        self.rho, self.alpha, self.sigma, self.omega = rho, alpha, sigma, omega
-        self.adaptive_rho, self.rho_refactor, self.check_every = adaptive_rho, rho_refactor, check_every
-        self.margin, self.cert_tol, self.repair_tries, self.fallback = margin, cert_tol, repair_tries, fallback
-        self.use_numba, self.verbose, self.cache_size = use_numba, verbose, cache_size
-        self.anderson, self.anderson_reg = int(anderson), anderson_reg
-        self.threads = threads
-        self.repair_obj_tol = repair_obj_tol
+    def __init__(self, settings: AdmmSettings | None = None, **overrides):
+        self.settings = settings_of(AdmmSettings, settings, overrides)
         self._structures: OrderedDict = OrderedDict()
 
     # -------------------------------------------------------------- structure and factors
@@ -301,9 +370,9 @@ class AdmmSolver:
         key = p.structure_id
         st = self._structures.get(key)
         if st is None or st.N != p.N:
-            st = _structure(p, self.omega)
+            st = _structure(p, self.settings.omega)
             self._structures[key] = st
-            while len(self._structures) > self.cache_size:
+            while len(self._structures) > self.settings.cache_size:
                 self._structures.popitem(last=False)
         else:
             self._structures.move_to_end(key)
@@ -312,7 +381,7 @@ class AdmmSolver:
     def _sigma(self, st: _Structure) -> float:
         dP = st.P.diagonal()
         scale = float(np.mean(np.abs(dP))) if np.any(dP) else float(np.mean(st.MtWM.diagonal()))
-        return self.sigma * max(scale, 1e-300)
+        return self.settings.sigma * max(scale, 1e-300)
 
     def _factor(self, st: _Structure, p: StepProblem, rho: float):
         f = st.factors.get(rho)
@@ -336,100 +405,97 @@ class AdmmSolver:
         return f, True
 
     def _initial_rho(self, st: _Structure) -> float:
-        if self.rho is not None:
-            return float(self.rho)
+        if self.settings.rho is not None:
+            return float(self.settings.rho)
         tp = float(np.sum(st.P.diagonal()))
         tm = float(np.sum(st.MtWM.diagonal()))
         return float(np.clip(tp / tm, 1e-6, 1e6)) if tp > 0 and tm > 0 else 1.0
 
     # ------------------------------------------------------------------------- public
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
-        if not (self.use_numba and problem.d == 3):
+    def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
+        warm = as_warm(warm)
+        if not (self.settings.use_numba and problem.d == 3):
             return self._solve(problem, warm)
         import numba
 
         before = numba.get_num_threads()
-        want = self.threads if self.threads is not None else (1 if problem.m < 20000 else before)
+        threads = self.settings.threads
+        want = threads if threads is not None else (1 if problem.m < 20000 else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
             return self._solve(problem, warm)
         finally:
             numba.set_num_threads(before)
 
-    def _solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def _solve(self, problem: StepProblem, warm: WarmStart) -> StepResult:
+        cfg = self.settings
         t0 = time.perf_counter()
         st = self._get_structure(problem)
         t_build = time.perf_counter() - t0
-        info = {"attempts": []}
-        margin = float(self.margin)
-        state = warm if isinstance(warm, dict) else None
+        info = AdmmInfo()
+        margin = float(cfg.margin)
+        x_start, state = warm.x_for(problem), warm.admm
         x_best, total_iter = None, 0
         anchor = None  # a strictly feasible point (the round's start) for the line-search repair
-        if state is not None and "x" in state and len(state["x"]) == problem.N:
-            xa = np.asarray(state["x"], dtype=float)
-            ca = _certificate(problem, xa)
-            if ca["certified_by"](0.0):
-                anchor = xa.copy()
-        for attempt in range(1 + self.repair_tries):
-            x, state, it, conv = self._admm(problem, st, state, margin)
+        if x_start is not None and certify(problem, x_start, 0.0).certified:
+            anchor = x_start.copy()
+        for attempt in range(1 + cfg.repair_tries):
+            x, state, it, conv = self._admm(problem, st, x_start, state, margin)
+            x_start = x
             total_iter += it
-            cert = _certificate(problem, x)
-            info["attempts"].append({"margin": margin, "iterations": it, "converged": conv,
-                                     "worst_violation": cert["worst_violation"], "min_det": cert["min_det"]})
-            if cert["certified_by"](self.cert_tol):
+            cert = certify(problem, x, cfg.cert_tol)
+            info.attempts.append(AdmmAttempt(margin=margin, iterations=it, converged=conv,
+                                             worst_violation=cert.worst, min_det=cert.min_det))
+            if cert.certified:
                 x_best = x
                 break
             if anchor is not None:
-                xl, theta = _line_search(problem, x, anchor, self.cert_tol)
+                xl, theta = _line_search(problem, x, anchor, cfg.cert_tol)
                 if xl is not None and problem.objective(xl) - problem.objective(x) <= \
-                        self.repair_obj_tol * max(1.0, abs(problem.objective(x))):
+                        cfg.repair_obj_tol * max(1.0, abs(problem.objective(x))):
                     x_best = xl
-                    info.update(repair="line_search", theta=theta)
+                    info.repair, info.theta = "line_search", theta
                     break
             # grow the margin past the measured violation (it is relative, like the margin)
-            margin = max(4.0 * margin, margin + 2.0 * cert["worst_violation"])
+            margin = max(4.0 * margin, margin + 2.0 * cert.worst)
         solve_s = time.perf_counter() - t0 - t_build
         if x_best is None:
-            if self.fallback:
+            if cfg.fallback:
                 from . import get_solver
 
-                res = get_solver(self.fallback).solve(problem)
-                cert = _certificate(problem, res.x)
-                res.info.update(info, fallback=self.fallback, certified=cert["certified_by"](self.cert_tol),
-                                worst_violation=cert["worst_violation"], min_det=cert["min_det"],
-                                admm_iterations=total_iter)
-                res.info["warm"] = dict(state, x=res.x.copy()) if state else {"x": res.x.copy()}
-                res.solve_s += solve_s
-                res.backend = f"{self.name}>{self.fallback}"
-                return res
+                res = get_solver(cfg.fallback).solve(problem)
+                info.fallback, info.admm_iterations = cfg.fallback, total_iter
+                return dataclasses.replace(res, certificate=certify(problem, res.x, cfg.cert_tol),
+                                           warm=WarmStart(x=res.x.copy(), admm=state), info=info,
+                                           solve_s=res.solve_s + solve_s,
+                                           backend=f"{self.name}>{cfg.fallback}")
             x_best = x
-        cert = _certificate(problem, x_best)
-        state = dict(state, x=x_best.copy())  # the next round starts (and anchors) at the certified x
-        info.update(certified=cert["certified_by"](self.cert_tol), worst_violation=cert["worst_violation"],
-                    min_det=cert["min_det"], residuals=cert["residuals"], rho=state["rho"],
-                    margin=margin, warm=state, factor_s=state.get("factor_s", 0.0),
-                    factorizations=state.get("factorizations", 0))
-        status = "solved" if info["certified"] else "uncertified"
-        return StepResult(x=x_best, objective=problem.objective(x_best), status=status,
-                          backend=self.name, build_s=t_build, solve_s=solve_s,
-                          iterations=total_iter, info=info)
+        cert = certify(problem, x_best, cfg.cert_tol)
+        info.rho, info.margin = state.rho, margin
+        info.factor_s, info.factorizations = state.factor_s, state.factorizations
+        # the next round starts (and anchors) at the certified x
+        return StepResult(x=x_best, objective=problem.objective(x_best), status="solved",
+                          backend=self.name, certificate=cert, build_s=t_build, solve_s=solve_s,
+                          iterations=total_iter, warm=WarmStart(x=x_best.copy(), admm=state), info=info)
 
     # ---------------------------------------------------------------------- ADMM loop
-    def _admm(self, p: StepProblem, st: _Structure, warm: dict | None, margin: float):
-        """One ADMM run on ``p`` with bounds tightened by ``margin``. Returns (x, state, it, converged)."""
+    def _admm(self, p: StepProblem, st: _Structure, x_start: np.ndarray | None, warm: AdmmState | None,
+              margin: float):
+        """One ADMM run on ``p`` with bounds tightened by ``margin``, from ``x_start (N,)`` and the
+        copies and duals of ``warm`` (when of the same structure). Returns (x, state, it, converged)."""
         d, m = st.d, st.m
         d2 = d * d
-        alpha, omega = self.alpha, self.omega
-        numba_ok = self.use_numba and d == 3
+        alpha, omega = self.settings.alpha, self.settings.omega
+        numba_ok = self.settings.use_numba and d == 3
         if numba_ok:
             from . import kernels
 
         j0 = np.zeros(d2 * m) if p.j0 is None else np.asarray(p.j0, dtype=float)
         ku, kl, ni = len(st.up_idx), len(st.lo_idx), (st.Ain.shape[0] if st.Ain is not None else 0)
         # tightened constants: the copies see Γ − δ·max(|Γ|,1), γ + δ·max(|γ|,1), bin − δ·max(|bin|,1)
-        same = warm is not None and warm.get("structure_id") == p.structure_id and "z_up" in warm
-        x = np.asarray(warm["x"], dtype=float).copy() if warm is not None and "x" in warm and \
-            len(warm["x"]) == st.N else np.zeros(st.N)
+        same = warm is not None and warm.structure_id == p.structure_id
+        x = np.asarray(x_start, dtype=float).copy() if x_start is not None and len(x_start) == st.N \
+            else np.zeros(st.N)
         if st.fixed_val is not None and len(st.fixed):
             x[st.fixed] = st.fixed_val
         g0u = g0l = None
@@ -445,7 +511,7 @@ class AdmmSolver:
         R9 = np.ascontiguousarray(p.rotations(), dtype=float).reshape(m, d2) if kl else None
         Rfull = p.rotations() if kl else None
 
-        rho = float(warm["rho"]) if same and "rho" in warm else self._initial_rho(st)
+        rho = float(warm.rho) if same else self._initial_rho(st)
         fac, fresh = self._factor(st, p, rho)
         factor_s = fac["seconds"] if fresh else 0.0
         n_factor = int(fresh)
@@ -458,9 +524,9 @@ class AdmmSolver:
             return a, bu, bl, ai
 
         if same:
-            z_up, u_up = warm["z_up"].copy(), warm["u_up"].copy()
-            z_lo, u_lo = warm["z_lo"].copy(), warm["u_lo"].copy()
-            z_in, u_in = warm["z_in"].copy(), warm["u_in"].copy()
+            z_up, u_up = warm.z_up.copy(), warm.u_up.copy()
+            z_lo, u_lo = warm.z_lo.copy(), warm.u_lo.copy()
+            z_in, u_in = warm.z_in.copy(), warm.u_in.copy()
         else:
             a, bu, bl, ai = Mx(x)
             A = a.reshape(m, d2)
@@ -497,13 +563,13 @@ class AdmmSolver:
 
         acc = acc_from(z_up, u_up, z_lo, u_lo)
         shapes = [z_up.shape, z_lo.shape, z_in.shape, u_up.shape, u_lo.shape, u_in.shape]
-        aa = _Anderson(self.anderson, self.anderson_reg) if self.anderson > 0 else None
+        aa = _Anderson(self.settings.anderson, self.settings.anderson_reg) if self.settings.anderson > 0 else None
         if aa is not None:
             aa.reset(_pack(z_up, z_lo, z_in, u_up, u_lo, u_in))
         t_start = time.perf_counter()
         converged, it = False, 0
         free = st.free
-        while it < self.max_iter:
+        while it < self.settings.max_iter:
             it += 1
             sig = fac["sigma"]
             rhs = sig * x - q + rho * (st.JT @ acc - cJ + MtW_rest(z_up, u_up, z_lo, u_lo, z_in, u_in))
@@ -535,20 +601,20 @@ class AdmmSolver:
                     z_up, z_lo, z_in, u_up, u_lo, u_in = _unpack(wv, shapes)
                     acc = acc_from(z_up, u_up, z_lo, u_lo)
 
-            if it % self.check_every == 0 or it == self.max_iter:
+            if it % self.settings.check_every == 0 or it == self.settings.max_iter:
                 rp, ep, rd, ed = self._residuals(p, st, x, rho, j0, (g0u, g0l, bin_), z_up, u_up, z_lo,
                                                  u_lo, z_in, u_in, wu_o, wl_o)
-                if self.verbose:
+                if self.settings.verbose:
                     print(f"admm it {it:5d} rho {rho:.3g} prim {rp:.3e}/{ep:.1e} dual {rd:.3e}/{ed:.1e} obj {p.objective(x):.10g}")
                 if rp <= ep and rd <= ed:
                     converged = True
                     break
-                if self.time_limit is not None and time.perf_counter() - t_start > self.time_limit:
+                if self.settings.time_limit is not None and time.perf_counter() - t_start > self.settings.time_limit:
                     break
-                if self.adaptive_rho:
+                if self.settings.adaptive_rho:
                     new = rho * np.sqrt((rp / ep) / max(rd / ed, 1e-300))
                     new = float(np.clip(new, 1e-8, 1e8))
-                    if new > rho * self.rho_refactor or new < rho / self.rho_refactor:
+                    if new > rho * self.settings.rho_refactor or new < rho / self.settings.rho_refactor:
                         scale = rho / new
                         u_up *= scale
                         u_lo *= scale
@@ -560,10 +626,9 @@ class AdmmSolver:
                         acc = acc_from(z_up, u_up, z_lo, u_lo)
                         if aa is not None:
                             aa.reset(_pack(z_up, z_lo, z_in, u_up, u_lo, u_in))
-        state = {"structure_id": p.structure_id, "x": x.copy(), "z_up": z_up, "u_up": u_up, "z_lo": z_lo,
-                 "u_lo": u_lo, "z_in": z_in, "u_in": u_in, "rho": rho, "factor_s": factor_s,
-                 "factorizations": n_factor,
-                 "anderson": (aa.accepted, aa.rejected) if aa is not None else None}
+        state = AdmmState(structure_id=p.structure_id, z_up=z_up, u_up=u_up, z_lo=z_lo, u_lo=u_lo,
+                          z_in=z_in, u_in=u_in, rho=rho, factor_s=factor_s, factorizations=n_factor,
+                          anderson=(aa.accepted, aa.rejected) if aa is not None else None)
         return x, state, it, converged
 
     def _residuals(self, p, st, x, rho, j0, consts, z_up, u_up, z_lo, u_lo, z_in, u_in, wu_o, wl_o):
@@ -592,7 +657,7 @@ class AdmmSolver:
             mx = max(mx, np.abs(ai).max())
             mz = max(mz, np.abs(z_in).max())
             ry += st.Ain.T @ (st.wi * u_in)
-        eps_p = self.eps_abs + self.eps_prim_rel * max(mx, mz)
+        eps_p = self.settings.eps_abs + self.settings.eps_prim_rel * max(mx, mz)
         My = rho * (st.JT @ ymat.ravel() + ry)
         Px = st.P @ x
         q = np.asarray(p.q, dtype=float)
@@ -605,7 +670,7 @@ class AdmmSolver:
             f = np.arange(st.N)
         rd = float(np.abs(g[f]).max()) if len(f) else 0.0
         scale_d = max(np.abs(Px[f]).max(initial=0), np.abs(q[f]).max(initial=0), np.abs(My[f]).max(initial=0))
-        eps_d = self.eps_rel * max(scale_d, 1e-300) + self.eps_abs * 1e-3 * scale_d
+        eps_d = self.settings.eps_rel * max(scale_d, 1e-300) + self.settings.eps_abs * 1e-3 * scale_d
         return rp, eps_p, rd, eps_d
 
 
@@ -616,12 +681,11 @@ def _line_search(p: StepProblem, x: np.ndarray, anchor: np.ndarray, tol: float, 
     (x(θ), θ), or (None, None) if the anchor itself does not certify.
     """
     lo, hi = 0.0, 1.0
-    ok = _certificate(p, anchor)["certified_by"]
-    if not ok(tol):
+    if not certify(p, anchor, tol).certified:
         return None, None
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
-        if _certificate(p, (1 - mid) * x + mid * anchor)["certified_by"](tol):
+        if certify(p, (1 - mid) * x + mid * anchor, tol).certified:
             hi = mid
         else:
             lo = mid
@@ -698,19 +762,3 @@ class _Anderson:
         self.last_was_aa = True
         self.accepted += 1
         return w.copy()
-
-
-# ------------------------------------------------------------------------------------------
-# Certificate
-# ------------------------------------------------------------------------------------------
-def _certificate(p: StepProblem, x: np.ndarray) -> dict:
-    """Residuals measured from x and a predicate ``certified_by(tol)``."""
-    r = p.residuals(x)
-    worst = max(r["eq"], r["ineq"], r["upper"], r["lower"])
-    has_lower = p.lower is not None and len(p.lower.idx) > 0
-    min_det = r["min_det"]
-
-    def ok(tol):
-        return bool(np.isfinite(worst) and worst <= tol and (not has_lower or min_det > 0))
-
-    return {"residuals": r, "worst_violation": float(worst), "min_det": float(min_det), "certified_by": ok}

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from ...errors import InfeasibleError, SolverError
 from .. import sets
-from ..step import Bound, StepProblem, StepResult
+from ..step import Bound, StepProblem, StepResult, certify
+from .base import SolveInfo, WarmStart, as_warm, settings_of
 
 
 def svec_index(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -82,32 +84,57 @@ def lmi_rows(problem: StepProblem) -> tuple[list, list, list]:
     return A_blocks, b_blocks, cones
 
 
-def reference_point(problem: StepProblem, warm=None) -> np.ndarray | None:
-    """A point near the solution to shift the problem to: the warm iterate (a dict with
-    ``x``, as the previous round's result carries), or None."""
-    if isinstance(warm, dict) and "x" in warm and len(warm["x"]) == problem.N:
-        return np.asarray(warm["x"], dtype=float)
-    return None
+def reference_point(problem: StepProblem, warm: WarmStart | None = None) -> np.ndarray | None:
+    """A point near the solution to shift the problem to: the warm start's x, or None."""
+    return warm.x_for(problem) if warm is not None else None
+
+
+@dataclass(frozen=True)
+class ClarabelSettings:
+    """Settings of :class:`ClarabelSolver`.
+
+    ``tol``: Clarabel's gap and feasibility tolerances (status Solved). ``max_iter``: its
+    iteration limit. ``almost_tol``: Clarabel's reduced tolerances (its defaults are 5e-5 /
+    1e-4); AlmostSolved is accepted when they and the violation measured from x are ≤ this
+    (status ``almost_solved``, with a warning); 0 rejects it. ``cert_tol``: the relative residual
+    the certificate allows (Clarabel does not tighten the bounds, so its x may leave about its
+    ``tol``). ``options``: further ``clarabel.DefaultSettings`` fields by name.
+    """
+
+    verbose: bool = False
+    tol: float = 1e-8
+    max_iter: int = 200
+    almost_tol: float = 1e-6
+    cert_tol: float = 1e-7
+    options: tuple = ()
+
+
+@dataclass
+class ClarabelInfo(SolveInfo):
+    """``gap``: relative primal-dual gap; ``clarabel_status``: Clarabel's own status."""
+
+    gap: float = float("nan")
+    clarabel_status: str = ""
 
 
 class ClarabelSolver:
-    """``solve(problem) -> StepResult`` with Clarabel's interior point method.
+    """``solve(problem, warm=None) -> StepResult`` with Clarabel's interior point method.
 
-    ``tol`` is the target gap/feasibility tolerance (status Solved). Degenerate step problems
-    (e.g. lscm, whose optimum makes eigenvalues of sym(R_jᵀA_j) and singular values coalesce,
-    so strict complementarity fails) can stall with a relative gap of ~1e-7 and end
-    AlmostSolved. That is accepted only when Clarabel's reduced tolerances, tightened here to
-    ``almost_tol`` (its defaults are 5e-5 / 1e-4), are met and the violation measured from x
-    by :meth:`StepProblem.worst_violation` is ≤ ``almost_tol``; the result then has status
-    ``almost_solved``, ``info['gap']`` and a warning is issued. ``almost_tol=0`` rejects it.
+    Degenerate step problems (e.g. lscm, whose optimum makes eigenvalues of sym(R_jᵀA_j) and
+    singular values coalesce, so strict complementarity fails) can stall with a relative gap of
+    ~1e-7 and end AlmostSolved; that is accepted only under ``almost_tol``
+    (:class:`ClarabelSettings`).
     """
 
     name = "clarabel"
 
-    def __init__(self, verbose: bool = False, tol: float = 1e-8, max_iter: int = 200,
-                 almost_tol: float = 1e-6, **settings):
-        self.verbose, self.tol, self.max_iter, self.settings = verbose, tol, max_iter, settings
-        self.almost_tol = almost_tol
+    def __init__(self, settings: ClarabelSettings | None = None, **overrides):
+        known = {f for f in ClarabelSettings.__dataclass_fields__}
+        extra = {k: v for k, v in overrides.items() if k not in known}
+        named = {k: v for k, v in overrides.items() if k in known}
+        if extra:  # Clarabel's own settings by name (as DefaultSettings fields)
+            named["options"] = tuple(sorted(extra.items()))
+        self.settings = settings_of(ClarabelSettings, settings, named)
 
     def assemble(self, problem: StepProblem, x_ref: np.ndarray | None = None, scale: bool = True):
         """(P_upper, q, A, b, cone list) in Clarabel's form, in the shifted unknown d = x − x_ref."""
@@ -149,12 +176,13 @@ class ClarabelSolver:
 
         P, q, A, b, cones = self.assemble(problem, x_ref, scale=scale)
         st = clarabel.DefaultSettings()
-        st.verbose = self.verbose
-        st.max_iter = self.max_iter
-        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = self.tol
-        if self.almost_tol > 0:
-            st.reduced_tol_gap_abs = st.reduced_tol_gap_rel = st.reduced_tol_feas = self.almost_tol
-        for key, val in self.settings.items():
+        cfg = self.settings
+        st.verbose = cfg.verbose
+        st.max_iter = cfg.max_iter
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = cfg.tol
+        if cfg.almost_tol > 0:
+            st.reduced_tol_gap_abs = st.reduced_tol_gap_rel = st.reduced_tol_feas = cfg.almost_tol
+        for key, val in cfg.options:
             setattr(st, key, val)
         sol = clarabel.DefaultSolver(P, q, A, b, cones, st).solve()
         x = np.asarray(sol.x) + (x_ref if x_ref is not None else 0.0)
@@ -165,12 +193,14 @@ class ClarabelSolver:
         worst = problem.worst_violation(x) if status in ("Solved", "AlmostSolved") else np.inf
         if status == "Solved":
             return "solved", gap, worst
-        if status == "AlmostSolved" and self.almost_tol > 0 and gap <= self.almost_tol and worst <= self.almost_tol:
+        tol = self.settings.almost_tol
+        if status == "AlmostSolved" and tol > 0 and gap <= tol and worst <= tol:
             return "almost_solved", gap, worst
         return None, gap, worst
 
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
         t0 = time.perf_counter()
+        warm = as_warm(warm)
         # First relative to the warm iterate with the objective scaled to order one (accurate
         # on small objectives); if clarabel stalls on that form, the plain form as given.
         attempts = []
@@ -192,9 +222,9 @@ class ClarabelSolver:
                                   f"{problem.N} unknowns); try ClarabelSolver(tol=1e-7) or another backend")
         if out_status == "almost_solved":
             warnings.warn(f"clarabel: AlmostSolved accepted (relative gap {gap:.1e}, measured "
-                          f"violation {worst:.1e}, both ≤ {self.almost_tol:g})", stacklevel=2)
+                          f"violation {worst:.1e}, both ≤ {self.settings.almost_tol:g})", stacklevel=2)
         t2 = time.perf_counter()
         return StepResult(x=x, objective=problem.objective(x), status=out_status, backend=self.name,
+                          certificate=certify(problem, x, self.settings.cert_tol),
                           build_s=t1 - t0, solve_s=t2 - t1, iterations=int(sol.iterations),
-                          info={"worst_violation": worst, "gap": gap, "clarabel_status": status,
-                                "warm": {"x": x.copy()}})
+                          warm=WarmStart(x=x.copy()), info=ClarabelInfo(gap=gap, clarabel_status=status))

@@ -24,14 +24,16 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from ...errors import InfeasibleError, SolverError
 from .. import sets
-from ..step import Bound, StepProblem, StepResult
-from .clarabel import _block_diag, _stacked
+from ..step import Bound, StepProblem, StepResult, certify
+from .base import SolveInfo, WarmStart, as_warm, settings_of
+from .clarabel import _block_diag, _stacked, reference_point
 
 
 def lmi_affine(problem: StepProblem, bound: Bound, which: str) -> tuple[sp.csr_matrix, np.ndarray, int]:
@@ -54,26 +56,55 @@ def lmi_affine(problem: StepProblem, bound: Bound, which: str) -> tuple[sp.csr_m
     return sp.csr_matrix(Bd @ Z), Bd @ z0, s
 
 
-class CvxpySolver:
-    """``solve(problem) -> StepResult`` through cvxpy with conic solver ``solver``."""
+@dataclass(frozen=True)
+class CvxpySettings:
+    """Settings of :class:`CvxpySolver`: ``solver`` the conic solver cvxpy calls (any of
+    ``cvxpy.installed_solvers()``); ``almost_tol`` as in the clarabel backend (CLARABEL only);
+    ``cert_tol`` the relative residual the certificate allows; ``options`` further keyword
+    arguments of ``cvxpy.Problem.solve`` by name."""
 
-    def __init__(self, solver: str = "CLARABEL", verbose: bool = False, almost_tol: float = 1e-6, **opts):
+    solver: str = "CLARABEL"
+    verbose: bool = False
+    almost_tol: float = 1e-6
+    cert_tol: float = 1e-7
+    options: tuple = ()
+
+
+@dataclass
+class CvxpyInfo(SolveInfo):
+    """``solver_status``: cvxpy's status; ``shifted_objective``: its objective value in the
+    shifted unknown d = x − x_ref."""
+
+    solver_status: str = ""
+    shifted_objective: float = float("nan")
+
+
+class CvxpySolver:
+    """``solve(problem, warm=None) -> StepResult`` through cvxpy with a conic solver."""
+
+    def __init__(self, settings: CvxpySettings | None = None, **overrides):
         import cvxpy as cp
 
-        solver = solver.upper()
+        known = set(CvxpySettings.__dataclass_fields__)
+        named = {k: v for k, v in overrides.items() if k in known}
+        extra = {k: v for k, v in overrides.items() if k not in known}
+        cfg = settings_of(CvxpySettings, settings, named)
+        solver = cfg.solver.upper()
         if solver not in cp.installed_solvers():
             from ...errors import ConfigError
 
             raise ConfigError(f"cvxpy solver {solver!r} is not installed; installed: "
                               f"{', '.join(cp.installed_solvers())}")
+        opts = dict(cfg.options, **extra)
         # the batched (3-d) LMI expressions need the SciPy canonicalization backend; naming it
         # avoids cvxpy's fallback warning
         opts.setdefault("canon_backend", cp.SCIPY_CANON_BACKEND)
-        self.almost_tol = almost_tol if solver == "CLARABEL" else 0.0
-        if self.almost_tol > 0:
+        almost = cfg.almost_tol if solver == "CLARABEL" else 0.0
+        if almost > 0:
             for key in ("reduced_tol_gap_abs", "reduced_tol_gap_rel", "reduced_tol_feas"):
-                opts.setdefault(key, self.almost_tol)
-        self.solver, self.verbose, self.opts = solver, verbose, opts
+                opts.setdefault(key, almost)
+        self.settings = settings_of(CvxpySettings, cfg, {"solver": solver, "almost_tol": almost,
+                                                         "options": tuple(sorted(opts.items()))})
         self.name = "cvxpy" if solver == "CLARABEL" else f"cvxpy:{solver}"
 
     def model(self, problem: StepProblem, x_ref: np.ndarray | None = None):
@@ -102,24 +133,24 @@ class CvxpySolver:
             cons.append(M >> 0)
         return cp.Problem(cp.Minimize(obj), cons), d
 
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
         import cvxpy as cp
 
-        from .clarabel import reference_point
-
         t0 = time.perf_counter()
-        x_ref = reference_point(problem, warm)
+        cfg = self.settings
+        opts = dict(cfg.options)
+        x_ref = reference_point(problem, as_warm(warm))
         x_ref = np.zeros(problem.N) if x_ref is None else x_ref
         prob, x = self.model(problem, x_ref)
         t1 = time.perf_counter()
         try:
-            prob.solve(solver=self.solver, verbose=self.verbose, **self.opts)
+            prob.solve(solver=cfg.solver, verbose=cfg.verbose, **opts)
         except cp.error.SolverError:
             # the shifted model can stall where the plain one does not (degenerate optima)
             x_ref = np.zeros(problem.N)
             prob, x = self.model(problem, x_ref)
             try:
-                prob.solve(solver=self.solver, verbose=self.verbose, **self.opts)
+                prob.solve(solver=cfg.solver, verbose=cfg.verbose, **opts)
             except cp.error.SolverError as exc:
                 raise SolverError(f"{self.name}: the conic solver failed on the step problem ({exc}); "
                                   "try another backend") from exc
@@ -129,10 +160,10 @@ class CvxpySolver:
             raise InfeasibleError(f"{self.name}: the step problem is infeasible (status {status})")
         xv = None if x.value is None else np.asarray(x.value, dtype=float) + x_ref
         out_status = "solved"
-        if status == cp.OPTIMAL_INACCURATE and self.almost_tol > 0 and xv is not None \
-                and problem.worst_violation(xv) <= self.almost_tol:
+        if status == cp.OPTIMAL_INACCURATE and cfg.almost_tol > 0 and xv is not None \
+                and problem.worst_violation(xv) <= cfg.almost_tol:
             out_status = "almost_solved"
-            warnings.warn(f"{self.name}: optimal_inaccurate accepted (gap ≤ {self.almost_tol:g} by the "
+            warnings.warn(f"{self.name}: optimal_inaccurate accepted (gap ≤ {cfg.almost_tol:g} by the "
                           f"solver, measured violation {problem.worst_violation(xv):.1e})", stacklevel=2)
         elif status != cp.OPTIMAL or xv is None:
             raise SolverError(f"{self.name} did not solve the step problem: status {status} "
@@ -142,5 +173,5 @@ class CvxpySolver:
         return StepResult(x=xv, objective=problem.objective(xv), status=out_status, backend=self.name,
                           build_s=(t1 - t0) + compile_s, solve_s=(t2 - t1) - compile_s,
                           iterations=int(stats.num_iters or 0) if stats is not None else 0,
-                          info={"worst_violation": problem.worst_violation(xv),
-                                "solver_status": status, "cvxpy_objective_shifted": float(prob.value)})
+                          certificate=certify(problem, xv, cfg.cert_tol), warm=WarmStart(x=xv.copy()),
+                          info=CvxpyInfo(solver_status=status, shifted_objective=float(prob.value)))

@@ -13,20 +13,35 @@ ARAP used by the baseline ICP.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ...errors import SolverError
-from ..step import StepProblem, StepResult
+from ..step import StepProblem, StepResult, certify
+from .base import WarmStart, settings_of
+
+
+@dataclass(frozen=True)
+class DirectSettings:
+    """``regularization``: relative ridge on the KKT matrix; ``cert_tol``: the absolute
+    equality residual |Aeq x − beq| the certificate allows (the ridge leaves about
+    regularization · |λ|)."""
+
+    regularization: float = 1e-12
+    cert_tol: float = 1e-7
 
 
 class DirectSolver:
+    """``solve(problem, warm=None) -> StepResult`` for rounds with no bounds and no inequalities."""
+
     name = "direct"
 
-    def __init__(self, regularization: float = 1e-12):
-        self.reg = regularization
+    def __init__(self, settings: DirectSettings | None = None, **overrides):
+        self.settings = settings_of(DirectSettings, settings, overrides)
+        self.reg = self.settings.regularization
         self._key = None
         self._lu = None
 
@@ -50,7 +65,7 @@ class DirectSolver:
         self._key = key
         return self._lu
 
-    def solve(self, problem: StepProblem, warm=None) -> StepResult:
+    def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
         if problem.upper is not None or problem.lower is not None or (problem.Ain is not None and problem.Ain.shape[0]):
             raise SolverError("direct solver handles only problems without singular-value bounds and inequalities")
         t0 = time.perf_counter()
@@ -64,8 +79,9 @@ class DirectSolver:
         if not np.all(np.isfinite(x)):
             raise SolverError("direct solver: the solution is not finite (singular energy)")
         return StepResult(x=x, objective=problem.objective(x), status="solved", backend=self.name,
+                          certificate=certify(problem, x, self.settings.cert_tol),
                           build_s=t1 - t0, solve_s=time.perf_counter() - t1, iterations=1,
-                          info={"worst_violation": problem.worst_violation(x)})
+                          warm=WarmStart(x=x.copy()))
 
 
 def qp_minimizer(problem: StepProblem, reg: float = 1e-13) -> np.ndarray:
