@@ -1,4 +1,5 @@
-"""Backends for :class:`~bsi_icp.sv.step.StepProblem`: each has ``solve(problem, warm=None)``.
+"""Backends for :class:`~bsi_icp.sv.step.StepProblem`: each is a :class:`.base.StepSolver`,
+``solve(problem, warm=None) -> StepResult`` with a certificate measured from x.
 
 ``active``    exact: the structured interior point (``ipm``) on a working set of blocks, grown
               until every block holds (``active:clarabel`` for clarabel inside)
@@ -12,28 +13,29 @@
 from __future__ import annotations
 
 from ...errors import ConfigError
+from .base import SolveInfo, StepSolver, WarmStart, WorkingSet  # noqa: F401
 
 BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct", "ipm")
 
 
-def get_solver(name: str = "clarabel", **options):
-    """A backend for :class:`~bsi_icp.sv.step.StepProblem`, by name (docs/solver.md).
+def get_solver(name: str = "clarabel", **options) -> StepSolver:
+    """A backend by name.
 
     Parameters
     ----------
     name : str
-        ``active``, ``ipm``, ``clarabel``, ``admm``, ``direct``, ``cvxpy``; ``cvxpy:SOLVER`` picks
-        cvxpy's conic solver (``cvxpy:SCS``), ``active:NAME`` the backend inside the working set
-        (``active:clarabel``).
+        One of ``BACKENDS``; ``cvxpy:SOLVER`` picks cvxpy's conic solver (``cvxpy:SCS``) and
+        ``active:INNER`` the active set's inner backend (``active:clarabel``).
     **options
-        Keyword arguments of the backend's constructor.
+        Fields of the backend's settings dataclass by name (``IPMSettings``, …); for
+        ``active``, fields it does not have go to its inner backend.
 
     Returns
     -------
-    object
-        A solver with ``solve(problem, warm=None) -> StepResult``: the minimizer ``x (N,)`` of
-        ½xᵀPx + qᵀx over the problem's constraints and block bounds, its objective, status and
-        ``info`` (iterations, certificate).
+    StepSolver
+        The backend, with ``solve(problem, warm=None) -> StepResult``: the minimizer ``x (N,)``
+        of ½xᵀPx + qᵀx over the problem's constraints and block bounds, its objective, status
+        and typed ``info`` (iterations, certificate).
 
     Raises
     ------
