@@ -3,9 +3,10 @@ modules import each other in a circle. Every import counts, function-level (lazy
 
 Layers, top to bottom (a module's layer is the longest entry that names it or a package above it):
 
-    cli/commands → sweep/report → registration/deform/rotations → mesh/metrics → sv backends → sv → errors
+    cli/commands → sweep/report → registration/deform/rotations → mesh/metrics → sv algorithms → sv backends → sv → errors
 
-``bsi_icp`` itself (the package ``__init__``) is the top: its ``register`` attribute imports the
+Algorithms 1 and 2 (``sv.algorithm``) drive the backends, and re-solve an uncertified round
+with an exact one, so they sit above them. ``bsi_icp`` itself (the package ``__init__``) is the top: its ``register`` attribute imports the
 registration stack, and ``warmup`` (the set-up's kernel compilation) runs all of it. ``viz`` (plain arrays to pictures) sits with mesh; ``atomic`` (file writes),
 ``config_io`` (YAML with line numbers), ``version`` and ``jit_cache`` (numba's cache state) import only ``errors`` and sit with it,
 so that every layer can use them. Importing ``a.b.c`` runs ``a/__init__`` and ``a/b/__init__``;
@@ -26,6 +27,7 @@ LAYERS = (  # top to bottom
     ("registration/deform/rotations", ("bsi_icp.registration", "bsi_icp.deform", "bsi_icp.rotations",
                                        "bsi_icp.rotation_files")),
     ("mesh/metrics", ("bsi_icp.mesh", "bsi_icp.metrics", "bsi_icp.viz")),
+    ("sv algorithms", ("bsi_icp.sv.algorithm",)),
     ("sv backends", ("bsi_icp.sv.solvers",)),
     ("sv", ("bsi_icp.sv",)),
     ("errors", ("bsi_icp.errors", "bsi_icp.atomic", "bsi_icp.config_io", "bsi_icp.version", "bsi_icp.jit_cache")),
@@ -33,10 +35,7 @@ LAYERS = (  # top to bottom
 
 # Imports that break the layers today and are being removed in open work, each with the reason.
 # An entry that no longer matches an import fails the test too, so the list only shrinks.
-PENDING_UPWARD: dict[tuple[str, str], str] = {
-    ("bsi_icp.sv.measures", "bsi_icp.sv.solvers.kernels"): "the 3x3 kernels move to a core module (issue 20, part 2)",
-    ("bsi_icp.sv.polar", "bsi_icp.sv.solvers.kernels"): "the 3x3 kernels move to a core module (issue 20, part 2)",
-}
+PENDING_UPWARD: dict[tuple[str, str], str] = {}
 PENDING_CIRCLES: dict[frozenset, str] = {
     frozenset({"bsi_icp.sv.solvers", "bsi_icp.sv.solvers.active", "bsi_icp.sv.solvers.admm"}):
         "get_solver's registry and the backends that build an inner backend (issue 20, part 2)",
