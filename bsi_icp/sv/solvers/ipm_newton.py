@@ -103,12 +103,9 @@ class BorderedFactor:
     columns (a bound variable shared by every block, like the bsi scale s) are split off:
     K = [[A, B], [Bᵀ, C]] with A sparse, factored by :class:`.spd.SPDFactor` (PARDISO, CHOLMOD
     or SuperLU), and the small dense Schur complement C − Bᵀ A⁻¹ B by
-    Cholesky. A dense column makes SuperLU's factor several times costlier (a 5 000-tet
-    interior cage: 0.95 s with it, 0.24 s without). CHOLMOD and PARDISO order it last
-    themselves, where it adds one row to L: they get the whole matrix (``split`` None: split for
-    SuperLU only;
-    captured 17 010-tet Newton matrix, N = 10 801, METIS: refactorization 147 ms against 213 ms
-    split, solve 3.3 ms against 8.1 ms, L 4.98 M nonzeros). The split and the symbolic
+    Cholesky. A dense column makes SuperLU's factor several times costlier. CHOLMOD and PARDISO
+    order it last themselves, where it adds one row to L, and are faster on the whole matrix
+    than split: they get it whole (``split`` None: split for SuperLU only). The split and the symbolic
     analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
     of one solve)."""
 
