@@ -247,5 +247,18 @@ def ground_truth_error(deformed: np.ndarray, target: np.ndarray) -> dict[str, fl
 
 
 def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Areas ``(f,)`` of the triangles ``F (f, 3)`` on vertices ``V (n, 3)``: ½‖(v1 − v0) × (v2 − v0)‖."""
+    """Triangle areas ½‖(v1 − v0) × (v2 − v0)‖.
+
+    Parameters
+    ----------
+    V : ndarray, shape (n, 3)
+        Vertices.
+    F : ndarray, shape (f, 3)
+        Triangles.
+
+    Returns
+    -------
+    ndarray, shape (f,)
+        The areas.
+    """
     return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)

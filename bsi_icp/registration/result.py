@@ -102,11 +102,46 @@ class RegistrationResult:
         return CageMap(self.cage_V, self.cage_U, self.cage_T, self.alignment)
 
     def transform(self, P, outside: str = "error") -> np.ndarray:
-        """Source-frame points ``P (n, 3)`` mapped to the target frame ``(n, 3)``.
-        ``outside``: error | extrapolate | mls (registration.transfer)."""
+        """Map source-frame points through the registration, Φ(p) = φ(A p).
+
+        A is the alignment (4×4 similarity) and φ the cage map, affine on each rest tet j:
+        φ(x) = Σ_k λ_k u_k with λ the barycentrics of x in tet j and u_k its deformed vertices
+        (docs/outputs.md, "Frames").
+
+        Parameters
+        ----------
+        P : array_like, shape (n, 3)
+            Points in the source file's frame.
+        outside : {"error", "extrapolate", "mls"}
+            Points in no rest tet: an InputError with their count; the affine map of the
+            nearest tet; or the moving-least-squares extension ``register`` gives the source
+            vertices outside the cage.
+
+        Returns
+        -------
+        ndarray, shape (n, 3)
+            Φ(P), in the target's frame.
+        """
         return self.cage_map.forward(P, outside).points
 
     def inverse(self, Q, outside: str = "error") -> np.ndarray:
-        """Target-frame points ``Q (n, 3)`` mapped back to the source frame, exactly tet by tet.
-        ``outside``: error | extrapolate."""
+        """Map target-frame points back to the source frame: Φ⁻¹(q) = A⁻¹ φ⁻¹(q), exactly.
+
+        Every tet of a bsi map has det A_j > 0, so q in deformed tet j has unique barycentrics
+        λ there and φ⁻¹(q) = Σ_k λ_k x_k over the rest vertices; where the deformed cage overlaps
+        itself the tet q is deepest in is used.
+
+        Parameters
+        ----------
+        Q : array_like, shape (n, 3)
+            Points in the target's frame.
+        outside : {"error", "extrapolate"}
+            Points in no deformed tet: an InputError with their count, or the inverse affine
+            map of the nearest tet (``mls`` has no exact inverse).
+
+        Returns
+        -------
+        ndarray, shape (n, 3)
+            Φ⁻¹(Q), in the source file's frame.
+        """
         return self.cage_map.backward(Q, outside).points

@@ -31,6 +31,25 @@ def load(out):
     saved result's to the last bit. The source and target surfaces are read from the paths
     the folder records when they still exist; otherwise ``source_V`` and ``target_V`` are
     empty ``(0, 3)`` arrays (the map does not need them).
+
+    Parameters
+    ----------
+    out : str or Path
+        A folder written by ``RegistrationResult.save`` / ``bsi-icp register -o``
+        (docs/outputs.md).
+
+    Returns
+    -------
+    RegistrationResult
+        ``cage_V, cage_U (n_c, 3)``, ``cage_T (m, 4)``, ``alignment (4, 4)``, ``scale``, the
+        deformed source ``deformed_V (n, 3)``, ``metrics``, ``history``, ``config`` and the
+        per-tet arrays ``(m,)``.
+
+    Raises
+    ------
+    InputError
+        A folder that is not a complete registration (no ``registration.json``) or whose
+        cage files disagree.
     """
     import meshio
     import yaml
