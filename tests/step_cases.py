@@ -6,7 +6,7 @@ from bsi_icp.mesh.generate import bar
 from bsi_icp.sv import problem as pb
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.spaces import Space
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 
 def instance(energy, space, hard=True, angle=30.0):

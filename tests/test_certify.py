@@ -12,7 +12,7 @@ from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import StepSolver, get_solver
 from bsi_icp.sv.spaces import Space
 from bsi_icp.sv.step import StepResult, certify
-from bsi_icp.sv.tetmesh import TetMesh
+from bsi_icp.mesh.tetmesh import TetMesh
 
 from step_cases import instance
 
