@@ -16,6 +16,19 @@ from __future__ import annotations
 
 import numpy as np
 
+# the Parameters entries of every function of a surface map V0 -> V1 on triangles F
+_SURFACE_MAP = """V0, V1 : ndarray, shape (n, 3)
+        Rest and deformed vertices.
+    F : ndarray, shape (f, 3)
+        Triangles."""
+
+
+def _surface_map_doc(func):
+    """Fill ``{surface_map}`` in ``func``'s docstring with the shared Parameters entries."""
+    if func.__doc__:  # None under python -OO
+        func.__doc__ = func.__doc__.replace("{surface_map}", _SURFACE_MAP)
+    return func
+
 
 def singular_values(A: np.ndarray) -> np.ndarray:
     """Singular values σ_1 ≥ … ≥ σ_k of each Jacobian.
@@ -124,6 +137,7 @@ def summarize(per: dict[str, np.ndarray], weights: np.ndarray) -> dict[str, floa
     return out
 
 
+@_surface_map_doc
 def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
     """3×2 Jacobians of the affine maps from rest triangles to deformed ones.
 
@@ -133,10 +147,7 @@ def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndar
 
     Parameters
     ----------
-    V0, V1 : ndarray, shape (n, 3)
-        Rest and deformed vertices.
-    F : ndarray, shape (f, 3)
-        Triangles.
+    {surface_map}
 
     Returns
     -------
@@ -154,6 +165,7 @@ def triangle_jacobians(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndar
     return E @ np.linalg.inv(D)
 
 
+@_surface_map_doc
 def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Normal reversals: a triangle is flipped when n0 · n1 ≤ 0, n = (v1 − v0) × (v2 − v0) at
     rest (n0) and deformed (n1); the flip count of :func:`triangle_distortion` without its
@@ -161,10 +173,7 @@ def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    V0, V1 : ndarray, shape (n, 3)
-        Rest and deformed vertices.
-    F : ndarray, shape (f, 3)
-        Triangles.
+    {surface_map}
 
     Returns
     -------
@@ -176,6 +185,7 @@ def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.sum(n0 * n1, axis=1) <= 0
 
 
+@_surface_map_doc
 def triangle_distortion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, scale: float | None = None) -> dict:
     """Per-triangle distortions as :func:`tet_distortion`, in 2D: from the two singular values
     σ1 ≥ σ2 of each 3×2 Jacobian (:func:`triangle_jacobians`); flipped = normal reversal
@@ -183,10 +193,7 @@ def triangle_distortion(V0: np.ndarray, V1: np.ndarray, F: np.ndarray, scale: fl
 
     Parameters
     ----------
-    V0, V1 : ndarray, shape (n, 3)
-        Rest and deformed vertices.
-    F : ndarray, shape (f, 3)
-        Triangles.
+    {surface_map}
     scale : float, optional
         The global scale s (None: 1).
 
