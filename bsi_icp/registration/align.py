@@ -3,9 +3,11 @@
 ``similarity``: centre both on their centroids, scale by the ratio of RMS radii, and try the
 24 proper rotations that map the PCA frame of S onto the PCA frame of T up to axis signs and
 order (this covers every sign hypothesis; orders matter when principal values are close).
-Each hypothesis is refined by a symmetric similarity ICP (closest points both ways, pairs
-beyond 2.5× the median distance trimmed, Umeyama's closed form); the one with the smallest
-symmetric RMS of closest-point distances wins.
+Each hypothesis is ranked by a short symmetric similarity ICP on a quarter of the samples
+(closest points both ways, pairs beyond 2.5× the median distance trimmed, Umeyama's closed
+form); the best ones (at most 3, within 1.2× the best ranking RMS) are refined on all
+samples, the one with the smallest symmetric RMS of closest-point distances wins, and a few
+iterations on all vertices polish it.
 ``global``: S pre-scaled by the RMS-radius ratio, open3d FPFH features + RANSAC (rigid), then
 the same similarity ICP; the better of that and the ``similarity`` result is kept.
 ``none``: the identity.
@@ -130,13 +132,14 @@ def _sample(V, n, rng):
     return V[np.sort(rng.choice(len(V), n, replace=False))]
 
 
-def _similarity_init(X, Y, tree_Y):
+def _similarity_init(X, Y, tree_Y, rank_iters=15, refine=3, within=np.inf):
     cX, PX = _pca(X)
     cY, PY = _pca(Y)
     rX = np.sqrt(np.mean(np.sum((X - cX) ** 2, axis=1)))
     rY = np.sqrt(np.mean(np.sum((Y - cY) ** 2, axis=1)))
     s0 = rY / rX
-    # a short ICP on a quarter of the points ranks the 24 hypotheses; the best 3 are refined
+    # a short ICP on a quarter of the points ranks the 24 hypotheses; the best (at most 3, within
+    # ``within`` of the best ranking RMS) are refined
     Xq, Yq = X[::4], Y[::4]
     tree_q = cKDTree(Yq)
     ranked = []
@@ -144,10 +147,11 @@ def _similarity_init(X, Y, tree_Y):
         R = PY @ Q @ PX.T
         if np.linalg.det(R) < 0:  # PCA frames may be left-handed; keep rotations proper
             R = PY @ Q @ np.diag([1, 1, -1.0]) @ PX.T
-        ranked.append(similarity_icp(Xq, Yq, _similarity(s0, R, cY - s0 * R @ cX), iters=15, tree_Y=tree_q))
+        ranked.append(similarity_icp(Xq, Yq, _similarity(s0, R, cY - s0 * R @ cX), iters=rank_iters, tree_Y=tree_q))
     order = sorted(range(len(ranked)), key=lambda i: (ranked[i][1], i))
+    order = [i for i in order[:refine] if ranked[i][1] <= within * ranked[order[0]][1]]
     best = None
-    for i in order[:3]:
+    for i in order:
         M, rms = similarity_icp(X, Y, ranked[i][0], tree_Y=tree_Y)
         if best is None or rms < best[1] - 1e-12 * rms:
             best = (M, rms)
@@ -185,8 +189,30 @@ def _global_init(X, Y, tree_Y, seed):
 
 
 def align(S_V: np.ndarray, S_F: np.ndarray | None, T_V: np.ndarray, T_F: np.ndarray | None,
-          method: str = "similarity", seed: int = 0, max_points: int = 2000) -> Alignment:
-    """Similarity bringing S into register with T (see the module docstring)."""
+          method: str = "similarity", seed: int = 0, max_points: int = 2000, rank_iters: int = 15,
+          refine: int = 3, within: float = 1.2, polish_iters: int = 8,
+          target_index: SurfaceIndex | None = None) -> Alignment:
+    """Similarity bringing S into register with T (see the module docstring).
+
+    Parameters
+    ----------
+    S_V, S_F, T_V, T_F : the source (n_S, 3), (m_S, 3) and target (n_T, 3), (m_T, 3) or None
+    method : "similarity", "global" or "none"
+    seed : the sampling seed
+    max_points : samples of each vertex set for the hypotheses
+    rank_iters : ICP iterations that rank the 24 hypotheses (on a quarter of the samples)
+    refine, within : at most ``refine`` of the best-ranked hypotheses are refined, those whose
+        ranking RMS is within ``within`` times the best one's (human test pair: 2 of 3, the same
+        matrix as refining all 3)
+    polish_iters : iterations of the final ICP on all vertices (trimmed, so it does not lower
+        the untrimmed RMS monotonically: on the human test pair 8 iterations end at 0.0408 of
+        the diagonal, 20 at 0.0411)
+    target_index : T's SurfaceIndex if the caller has one (built otherwise)
+
+    Returns
+    -------
+    Alignment
+    """
     if method not in METHODS:
         raise ConfigError(f"align.method: unknown '{method}'; use one of {', '.join(METHODS)}")
     S_V = np.asarray(S_V, float)
@@ -197,24 +223,24 @@ def align(S_V: np.ndarray, S_F: np.ndarray | None, T_V: np.ndarray, T_F: np.ndar
         rng = np.random.default_rng(seed)
         X, Y = _sample(S_V, max_points, rng), _sample(T_V, max_points, rng)
         tree_Y = cKDTree(Y)
-        M, rms = _similarity_init(X, Y, tree_Y)
+        M, rms = _similarity_init(X, Y, tree_Y, rank_iters, refine, within)
         if method == "global":
             Mg, rg = _global_init(X, Y, tree_Y, seed)
             if rg < rms:
                 M = Mg
         # final polish on all vertices
-        M, _ = similarity_icp(S_V, T_V, M, iters=20)
+        M, _ = similarity_icp(S_V, T_V, M, iters=polish_iters)
     s = float(np.cbrt(np.linalg.det(M[:3, :3])))
     R = closest_rotation(M[:3, :3][None] / s)[0]
     M = _similarity(s, R, M[:3, 3])
-    rmse, fit, rel = symmetric_fit(M, S_V, S_F, T_V, T_F)
+    rmse, fit, rel = symmetric_fit(M, S_V, S_F, T_V, T_F, target_index)
     return Alignment(M, s, rmse, fit, method, rel)
 
 
-def symmetric_fit(M, S_V, S_F, T_V, T_F) -> tuple[float, float, float]:
+def symmetric_fit(M, S_V, S_F, T_V, T_F, target_index: SurfaceIndex | None = None) -> tuple[float, float, float]:
     """(symmetric RMS of exact point-to-surface distances, fitness, RMS / T's diagonal)."""
     A = S_V @ M[:3, :3].T + M[:3, 3]
-    d1 = SurfaceIndex(T_V, T_F).query(A).dist
+    d1 = (target_index or SurfaceIndex(T_V, T_F)).query(A).dist
     d2 = SurfaceIndex(A, S_F).query(T_V).dist
     diag = float(np.linalg.norm(np.ptp(T_V, axis=0)))
     rmse = float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
