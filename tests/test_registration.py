@@ -135,3 +135,21 @@ def test_ctrl_c_propagates_without_keep_or_before_the_first_iteration(pair, inte
     interrupt_call(icp, "algorithm2", 0)
     with pytest.raises(KeyboardInterrupt):
         register(*pair, dict(FAST, method="bsi"), keep_on_interrupt=True)
+
+
+def test_coarse_to_fine_ends_on_the_refined_cage_within_the_bound(pair, tmp_path):
+    """cage_levels 2: the last iterations run on the coarse cage refined 1:8; the written
+    result is that cage, and its guarantee is recomputed from the files."""
+    cfg = dict(FAST, method="bsi", cage_levels=2, cage_tets=800, fine_iterations=3)
+    res = register(*pair, cfg, ground_truth="same-connectivity")
+    res.save(tmp_path)
+    m = res.metrics
+    assert m["cage_tets"] == 8 * m["coarse_cage_tets"] and m["iterations"] == FAST["iterations"]
+    rest, dfm = meshio.read(tmp_path / "cage_rest.vtu"), meshio.read(tmp_path / "cage_deformed.vtu")
+    from bsi_icp.sv.tetmesh import TetMesh
+
+    A = TetMesh(rest.points, rest.cells_dict["tetra"]).jacobians(dfm.points)
+    per = metrics.tet_distortion(A, json.loads((tmp_path / "metrics.json").read_text())["scale"])
+    assert per["flipped"].sum() == 0
+    assert per["scaled_isometric"].max() <= cfg["k_max"] * (1 + 1e-6)
+    assert m["gt_mean"] < 0.6 * m["gt_initial_mean"]

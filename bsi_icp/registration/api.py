@@ -139,22 +139,33 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         raise InputError(f"{S.path}: the source must be a triangle mesh (the target may be a point cloud)")
     gt = _ground_truth(ground_truth, S, T)
 
+    TF = T.F if len(T.F) else None
+    scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
+
     t0 = time.perf_counter()
-    al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed)
+    al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
     SV = _apply(al.matrix, S.V)
     timings["align"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    levels = cfg.cage_levels
     if cfg.cage_file:
         from ..mesh.io import load_tetmesh
 
         CV, CT = load_tetmesh(cfg.cage_file)  # in the source's frame: aligned like the source
         CV = _apply(al.matrix, CV)
         cage_kind = "file"
-    else:
-        CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
+    else:  # with two levels, the coarse cage has an eighth of the tets its refinement will have
+        coarse_cfg = cfg.model_copy(update={"cage_tets": max(50, cfg.cage_tets // 8)}) if levels == 2 else cfg
+        CV, CT, cage_kind = _build_cage(SV, S.F, coarse_cfg)
     cage = TetMesh(CV, CT)
     W = embedding.embed(cage.V, cage.T, SV)
+    if levels == 2:
+        from ..mesh import refine
+
+        FV, FT, refine_P = refine.subdivide(CV, CT)
+        fine = TetMesh(FV, FT)
+        W_fine = refine.refined_embedding(W, FV, FT, SV)
     timings["cage"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -162,8 +173,6 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     hS, hT = hks_mod.hks_pair(SV, S.F, T.V, T.F if len(T.F) else None, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
     timings["hks"] = time.perf_counter() - t0
 
-    scene = corr_mod.target_index(T.V, T.F if len(T.F) else None)
-    TF = T.F if len(T.F) else None
     lm = corr_mod.load_landmarks(cfg.landmarks, len(S.V), T.V) if cfg.landmarks else None
     opts = corr_mod.CorrespondenceOptions(
         hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
@@ -171,14 +180,27 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         landmark_decay=cfg.landmark_decay)
     diag = metrics.bbox_diagonal(T.V)
 
-    def match(surf: np.ndarray, n: int):
-        # f_fit is a mean over each direction's pairs, in units of the target's diagonal
-        corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
-        return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
+    def matcher(W):
+        def match(surf: np.ndarray, n: int):
+            # f_fit is a mean over each direction's pairs, in units of the target's diagonal
+            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
+            return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
+
+        return match
 
     bar = _progress(progress, cfg)
-    state = run_icp(cage, W, match, cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
-                    keep_on_interrupt=keep_on_interrupt)
+    coarse_tets = None
+    stop = max(1, cfg.iterations - cfg.fine_iterations) if levels == 2 else None
+    state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
+                    keep_on_interrupt=keep_on_interrupt, stop=stop)
+    if levels == 2 and state.interrupted is None:
+        # the refined cage's vertices where the coarse map puts them: the same map, so within the bound
+        coarse_tets = int(cage.m)
+        state.U, state.converged = refine.transfer(refine_P, state.U), False
+        cage, W = fine, W_fine
+        state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
+                        keep_on_interrupt=keep_on_interrupt, state=state,
+                        stop=len(state.history) + cfg.fine_iterations)
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]
@@ -205,6 +227,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["iterations"] = len(state.history)
     summary["interrupted_at"] = state.interrupted
     summary["cage_tets"] = int(cage.m)
+    summary["coarse_cage_tets"] = coarse_tets
     summary["cage_kind"] = cage_kind
     summary["certificate"] = state.certificate
     if gt is not None:

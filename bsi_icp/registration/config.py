@@ -25,6 +25,9 @@ class RegistrationConfig(StrictModel):
     cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
                                      "the cage instead of building one; a run's cage_source.vtu can be reused")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
+    cage_levels: int = Field(1, ge=1, le=2, description="2: the ICP loop runs on a cage of cage_tets/8 tets, then its "
+                             "last fine_iterations on that cage refined 1:8 (about cage_tets), the map carried over exactly")
+    fine_iterations: int = Field(20, ge=1, description="iterations on the refined cage when cage_levels is 2")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)

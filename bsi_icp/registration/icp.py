@@ -39,6 +39,7 @@ class ICPState:
     last_match: object = None
     certificate: dict = field(default_factory=dict)
     interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
+    converged: bool = False          # the loop ended by its stopping test
 
     @property
     def stage(self) -> Stage:
@@ -48,7 +49,8 @@ class ICPState:
 def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
             cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
             surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None,
-            keep_on_interrupt: bool = False) -> ICPState:
+            keep_on_interrupt: bool = False, state: ICPState | None = None,
+            stop: int | None = None) -> ICPState:
     """Run the ICP loop of ``cfg.method`` on the cage.
 
     ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
@@ -56,12 +58,15 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     ``keep_on_interrupt``: a KeyboardInterrupt after at least one completed iteration ends the
     loop and returns the state of the last completed iteration (certified like any other), with
     ``interrupted`` set to the iteration it stopped; otherwise it propagates.
+    ``state``: continue from this state (its ``U`` on this cage, its history counting the
+    iterations done) instead of the rest pose; ``stop``: end before this iteration (default
+    ``cfg.iterations``) or once converged.
     """
-    state = ICPState(U=cage.V.copy())
+    state = ICPState(U=cage.V.copy()) if state is None else state
     est = estimation(cfg.method)
     solver = est.solver(cfg)
     prev_fit, warm = None, None
-    for n in range(cfg.iterations):
+    for n in range(len(state.history), cfg.iterations if stop is None else min(stop, cfg.iterations)):
         try:
             done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_fit, warm, progress,
                                               surface_faces, rest_surface)
@@ -71,6 +76,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
             state.interrupted = len(state.history)   # the first iteration not completed
             break
         if done:
+            state.converged = True
             break
     return state
 
