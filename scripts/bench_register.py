@@ -1,16 +1,24 @@
-"""End-to-end registration benchmark on human/test_source -> test_target (exact ground truth).
+"""End-to-end registration benchmark: per-stage times of ours and trimesh's ``nricp_amberg``
+measured in the same run on the same pairs.
 
-Runs, in one process and one run, `register` with its default configuration (default
-backend), the same with the exact `clarabel` backend, and trimesh's `nricp_amberg` (an
-optional import, skipped with a message when absent); prints time, ground-truth error, fit,
-distortion and flips of each, the cost of each stage of ours, and the time ratios.
+Pairs (``--pairs``): ``human`` (human/test_source -> test_target, register defaults, exact
+ground truth), ``jump_d03`` / ``jump_s005`` (configs/register/body.yaml with the landmark
+files; exact ground truth), ``teeth`` (teeth/j01 -> j02, configs/register/anatomical.yaml; fit
+only). Each of ours runs ``--repeats`` times in this process (the first run also loads the
+compiled kernels) and the median wall time is reported with the stages of that run;
+``nricp_amberg`` (defaults; the landmarks as its source_landmarks/target_positions on the jump
+pairs; on the teeth the source pre-aligned by our alignment) runs once per pair. Prints time,
+ground-truth error, fit, distortion and flips of each, and the ratio amberg / ours.
+``--exact NAME`` adds a run of the human pair with an exact backend on the default run's cage.
 
-    python scripts/bench_register.py [--data ../shared/data] [--skip-exact] [--exact NAME] [--skip-peer]
+    python scripts/bench_register.py [--data ../shared/data] [--pairs human jump_d03 jump_s005 teeth]
+        [--repeats 3] [--exact clarabel] [--skip-peer]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -19,22 +27,47 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+STAGES = ("align", "cage", "hks", "matching", "solve", "total")
 
 
-def run_ours(src, tgt, overrides: dict):
+def pairs(data: Path, which):
+    import yaml
+
+    h, t = data / "human", data / "teeth"
+    body = yaml.safe_load((ROOT / "configs" / "register" / "body.yaml").read_text())
+    teeth = yaml.safe_load((ROOT / "configs" / "register" / "anatomical.yaml").read_text())
+    out = {}
+    if "human" in which:
+        out["human"] = (h / "test_source.obj", h / "test_target.obj", {}, None, "same-connectivity")
+    for tag in ("d03", "s005"):
+        if f"jump_{tag}" in which:
+            lm = h / f"jump_landmarks_{tag}.txt"
+            out[f"jump_{tag}"] = (h / "jump_source.obj", h / f"jump_target_{tag}.obj", dict(body, landmarks=str(lm)),
+                                  lm, "same-connectivity")
+    if "teeth" in which:
+        out["teeth"] = (t / "j01.off", t / "j02.off", teeth, None, None)
+    return out
+
+
+def run_ours(src, tgt, cfg: dict, gt, repeats: int):
     from bsi_icp.registration.api import register
 
-    t0 = time.perf_counter()
-    res = register(src, tgt, overrides, ground_truth="same-connectivity")
-    wall = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = register(src, tgt, cfg, ground_truth=gt)
+        runs.append((time.perf_counter() - t0, res))
+    walls = [w for w, _ in runs]
+    wall = statistics.median(walls)
+    res = min(runs, key=lambda r: abs(r[0] - wall))[1]
     m = res.metrics
-    return {"wall": wall, "gt_mean": m["gt_mean"], "fit_rms": m["fit_rms"], "result": res,
-            "max_dist": m["scaled_isometric_max"], "flips": m["flipped"], "surface_flips": m["surface_flipped"],
-            "stages": {k: res.timings.get(k, 0.0) for k in ("align", "cage", "hks", "matching", "solve", "total")},
-            "k": m.get("k_final"), "cert": m.get("certificate", {})}
+    return {"wall": wall, "walls": walls, "gt_mean": m.get("gt_mean", float("nan")), "fit_rms": m["fit_rms"],
+            "result": res, "max_dist": m["scaled_isometric_max"], "flips": m["flipped"],
+            "surface_flips": m["surface_flipped"], "stages": {k: res.timings.get(k, 0.0) for k in STAGES},
+            "iterations": m["iterations"], "k": m.get("k_final")}
 
 
-def run_amberg(src, tgt):
+def run_amberg(src, tgt, landmarks, gt, align_matrix=None):
     try:
         import trimesh
         from trimesh.registration import nricp_amberg
@@ -44,55 +77,71 @@ def run_amberg(src, tgt):
 
     S = trimesh.load(src, process=False)
     T = trimesh.load(tgt, process=False)
+    if align_matrix is not None:
+        S.apply_transform(align_matrix)
+    kw = {}
+    if landmarks is not None:
+        lm = np.loadtxt(landmarks, dtype=np.int64).reshape(-1, 2)
+        kw = {"source_landmarks": lm[:, 0], "target_positions": np.asarray(T.vertices)[lm[:, 1]]}
     t0 = time.perf_counter()
-    D = nricp_amberg(S, T)
+    D = np.asarray(nricp_amberg(S, T, **kw))
     wall = time.perf_counter() - t0
-    D = np.asarray(D)
     tri = metrics.triangle_distortion(np.asarray(S.vertices), D, np.asarray(S.faces))
-    gt = metrics.ground_truth_error(D, np.asarray(T.vertices))
-    return {"wall": wall, "gt_mean": gt["gt_mean"], "fit_rms": float("nan"),
-            "max_dist": float(np.max(tri["isometric"])), "flips": "-", "surface_flips": int(tri["flipped"].sum())}
+    gt_mean = metrics.ground_truth_error(D, np.asarray(T.vertices))["gt_mean"] if gt else float("nan")
+    return {"wall": wall, "gt_mean": gt_mean, "fit_rms": float("nan"), "max_dist": float(np.max(tri["isometric"])),
+            "flips": "-", "surface_flips": int(tri["flipped"].sum())}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    ap.add_argument("--skip-exact", action="store_true")
-    ap.add_argument("--exact", default="clarabel", help="exact backend to compare with (clarabel, active:clarabel)")
+    ap.add_argument("--pairs", nargs="+", default=["human", "jump_d03", "jump_s005", "teeth"])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--exact", default=None, help="also run the human pair with this exact backend (clarabel, ...)")
     ap.add_argument("--skip-peer", action="store_true")
     args = ap.parse_args()
-    src, tgt = args.data / "human" / "test_source.obj", args.data / "human" / "test_target.obj"
-    if not src.exists():
-        print(f"data not found at {src}; pass --data")
+    todo = pairs(args.data, args.pairs)
+    if not todo or not next(iter(todo.values()))[0].exists():
+        print(f"data not found under {args.data}; pass --data")
         return 0
-    rows = {"bsi (default backend)": run_ours(src, tgt, {})}
-    if not args.skip_exact:
-        # the default cage of this watertight source is fTetWild's, which is not deterministic:
-        # the exact backend runs on the cage the default run used (so it skips building one)
-        import tempfile
+    from bsi_icp import jit_cache
 
-        with tempfile.TemporaryDirectory() as tmp:
-            rows["bsi (default backend)"]["result"].save(tmp)
-            rows[f"bsi ({args.exact}, exact)"] = run_ours(src, tgt, {"solver": args.exact,
-                                                                    "cage_file": str(Path(tmp) / "cage_source.vtu")})
-    if not args.skip_peer:
-        rows["trimesh nricp_amberg"] = run_amberg(src, tgt)
-    print(f"\n{'method':30s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'surf flips':>11s}")
-    for name, r in rows.items():
+    jit_cache.announce_compiling()
+    rows = {}
+    for name, (src, tgt, cfg, lm, gt) in todo.items():
+        ours = run_ours(src, tgt, cfg, gt, args.repeats)
+        rows[(name, "ours")] = ours
+        if args.exact and name == "human":
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as tmp:  # fTetWild's cage is not deterministic: reuse it
+                ours["result"].save(tmp)
+                rows[(name, f"ours ({args.exact})")] = run_ours(
+                    src, tgt, dict(cfg, solver=args.exact, cage_file=str(Path(tmp) / "cage_source.vtu")), gt, 1)
+        if not args.skip_peer:
+            al = ours["result"].alignment if cfg.get("align", "similarity") != "none" and name == "teeth" else None
+            rows[(name, "nricp_amberg")] = run_amberg(src, tgt, lm, gt, al)
+        print(f"{name}: done", flush=True)
+    print(f"\n{'pair':10s}{'method':22s}{'wall s':>8s}{'gt mean':>9s}{'fit rms':>9s}{'max dist':>9s}"
+          f"{'flips':>6s}{'surf':>6s}{'iters':>6s}")
+    for (pair, method), r in rows.items():
         if "skipped" in r:
-            print(f"{name:30s}  skipped: {r['skipped']}")
+            print(f"{pair:10s}{method:22s}  skipped: {r['skipped']}")
             continue
-        print(f"{name:30s}{r['wall']:9.1f}{r['gt_mean']:10.4f}{r['fit_rms']:10.4f}{r['max_dist']:10.3f}"
-              f"{str(r['flips']):>7s}{r['surface_flips']:11d}")
-    ours = rows["bsi (default backend)"]
-    print(f"\ncage of ours: {ours['result'].metrics.get('cage_kind')}, {ours['result'].metrics.get('cage_tets')} tets; "
-          f"certificate: {ours['cert']}")
-    print("stages of ours (s): " + ", ".join(f"{k} {v:.2f}" for k, v in ours["stages"].items()))
-    base = ours["wall"]
-    for name, r in rows.items():
-        if "wall" in r and name != "bsi (default backend)":
-            print(f"ratio {name} / ours: {r['wall'] / base:.2f}x")
-    print("reference: Fast_RNRR (C++) 16 s and gt mean 0.0094 on this pair, per ../shared/data/SOURCES.md")
+        print(f"{pair:10s}{method:22s}{r['wall']:8.2f}{r['gt_mean']:9.4f}{r['fit_rms']:9.4f}{r['max_dist']:9.3f}"
+              f"{str(r['flips']):>6s}{r['surface_flips']:6d}{str(r.get('iterations', '-')):>6s}")
+    print(f"\n{'pair':10s}" + "".join(f"{k:>9s}" for k in STAGES) + f"{'amberg':>9s}{'ratio':>8s}   (s; ours: median of "
+          f"{args.repeats}, its stages)")
+    for (pair, method), r in rows.items():
+        if method != "ours":
+            continue
+        peer = rows.get((pair, "nricp_amberg"), {})
+        ratio = f"{peer['wall'] / r['wall']:7.1f}x" if "wall" in peer else "      -"
+        amb = f"{peer['wall']:9.2f}" if "wall" in peer else "        -"
+        print(f"{pair:10s}" + "".join(f"{r['stages'][k]:9.2f}" for k in STAGES) + amb + ratio
+              + "   walls " + " ".join(f"{w:.2f}" for w in r["walls"]))
+    n = sum(jit_cache.compiled().values())
+    print(f"kernel signatures compiled in this process: {n}")
     return 0
 
 
