@@ -146,7 +146,7 @@ def test_coarse_to_fine_ends_on_the_refined_cage_within_the_bound(pair, tmp_path
     m = res.metrics
     assert m["cage_tets"] == 8 * m["coarse_cage_tets"] and m["iterations"] == FAST["iterations"]
     rest, dfm = meshio.read(tmp_path / "cage_rest.vtu"), meshio.read(tmp_path / "cage_deformed.vtu")
-    from bsi_icp.sv.tetmesh import TetMesh
+    from bsi_icp.mesh.tetmesh import TetMesh
 
     A = TetMesh(rest.points, rest.cells_dict["tetra"]).jacobians(dfm.points)
     per = metrics.tet_distortion(A, json.loads((tmp_path / "metrics.json").read_text())["scale"])
