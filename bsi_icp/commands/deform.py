@@ -19,9 +19,10 @@ def deform_cmd(config: Path = typer.Argument(..., help="deformation config (YAML
 
     cfg = load_config(config, DeformConfig, {"solver": solver})
     output_dir(out)
-    from ..jit_cache import announce_compiling
+    if not quiet:
+        from ..jit_cache import announce_compiling
 
-    announce_compiling(lambda msg: typer.echo(msg, err=True))   # before numba compiles a kernel (a first run)
+        announce_compiling(lambda msg: typer.echo(msg, err=True))   # before numba compiles a kernel (a first run)
 
     def progress(entry):
         if quiet:

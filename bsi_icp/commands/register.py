@@ -25,7 +25,7 @@ def register_cmd(
     landmarks: Optional[Path] = typer.Option(None, help="landmark pairs file: 'source_vertex target_vertex' per line"),
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="same-connectivity or a surface file"),
     seed: Optional[int] = typer.Option(None, help="random seed"),
-    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar and no first-run compile notice"),
 ):
     """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
     from ..atomic import output_dir
@@ -42,7 +42,8 @@ def register_cmd(
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
         cfg = {k: v for k, v in overrides.items() if v is not None}
     output_dir(out)   # before the work: a folder that cannot be written would lose the result
-    _announce_compiling()
+    if not quiet:
+        _announce_compiling()
     # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
     res.save(out)
@@ -71,7 +72,8 @@ def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="out
     from ..registration.demo import run_demo
 
     output_dir(out)
-    _announce_compiling()
+    if not quiet:
+        _announce_compiling()
     run_demo(out, seed=seed, solver=solver, progress=not quiet, echo=typer.echo)
 
 
