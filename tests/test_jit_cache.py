@@ -8,10 +8,11 @@ from bsi_icp import jit_cache
 
 def test_kernels_are_found_in_every_module_that_defines_them():
     mods = jit_cache.kernel_modules()
-    assert "bsi_icp.sv.polar" in mods and "bsi_icp.jit_cache" not in mods
+    assert mods and "bsi_icp.jit_cache" not in mods   # its docstring names @njit; its code has none
     ks = jit_cache.kernels()
     assert ks and all(name.split(".")[0] == "bsi_icp" for name in ks)
-    assert {name.rsplit(".", 1)[0] for name in ks} <= set(mods)
+    # every module found defines a cached kernel, and every kernel is in a module found
+    assert {name.rsplit(".", 1)[0] for name in ks} == set(mods)
     # kernels inlined into their callers have no cache of their own and are not listed
     assert not any(d.targetoptions.get("inline") == "always" for d in ks.values())
 
