@@ -13,8 +13,9 @@ from bsi_icp.errors import InputError
 from bsi_icp.mesh.closest import closest_on_triangles
 from bsi_icp.mesh.io import load_surface, save_surface
 from bsi_icp.mesh.shapes import demo_pair
+from bsi_icp.mesh.tetmesh import boundary_face_owners
 from bsi_icp.registration.api import register
-from bsi_icp.registration.transfer import apply_similarity, barycentrics, boundary_faces_with_owner
+from bsi_icp.registration.transfer import apply_similarity, barycentrics
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = {"align": "similarity", "cage": "enclosing", "cage_tets": 200, "iterations": 2, "k_max": 1.3,
@@ -103,7 +104,7 @@ def test_extrapolate_flags_exactly_the_points_outside(saved):
     got = res.cage_map.forward(P, outside="extrapolate")
     np.testing.assert_array_equal(got.outside, truth)
     # an outside point takes the affine map of its nearest tet
-    F, owner = boundary_faces_with_owner(CT)
+    F, owner = boundary_face_owners(CT)
     out = np.flatnonzero(truth)[:50]
     dist = np.stack([np.linalg.norm(X[out] - closest_on_triangles(
         X[out], *(np.broadcast_to(CV[F[f, k]], (len(out), 3)) for k in range(3)))[0], axis=1) for f in range(len(F))], 1)

@@ -59,8 +59,9 @@ def locate(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, tol: float = 1e-10,
         kk = min(k, m)
         _, cand = tree.query(P[todo], k=kk)
         cand = np.asarray(cand).reshape(len(todo), kk)
-        for start in range(0, len(todo), 20000):  # bounded memory
-            sl = slice(start, start + 20000)
+        step = max(1, 160_000 // kk)  # bounded memory: rows × candidates stays below 160k
+        for start in range(0, len(todo), step):
+            sl = slice(start, start + step)
             c = cand[sl]
             lam = np.einsum("rkab,rkb->rka", Dinv[c], P[todo[sl], None, :] - X[c, 0])
             lam = np.concatenate([1 - lam.sum(axis=2, keepdims=True), lam], axis=2)

@@ -60,15 +60,6 @@ def check_points(P, what: str = "points") -> np.ndarray:
     return np.ascontiguousarray(P)
 
 
-def boundary_faces_with_owner(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Faces used by exactly one tet, ``(f, 3)``, and that tet, ``(f,)``."""
-    F = T[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3)
-    owner = np.repeat(np.arange(len(T)), 4)
-    _, inv, counts = np.unique(np.sort(F, axis=1), axis=0, return_inverse=True, return_counts=True)
-    once = counts[inv.ravel()] == 1
-    return F[once], owner[once]
-
-
 def barycentrics(V: np.ndarray, T: np.ndarray, tet: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Barycentrics ``(n, 4)`` of ``P (n, 3)`` in the tets ``tet (n,)`` of (V, T), unclamped
     (negative outside the tet): the affine coordinates that extend the tet's map."""
@@ -82,8 +73,9 @@ def nearest_tets(V: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
     """For points outside the tet mesh, the tet nearest to each ``(n,)``: the owner of the
     boundary face nearest to it (the nearest point of the mesh lies on its boundary)."""
     from ..mesh.closest import SurfaceIndex
+    from ..mesh.tetmesh import boundary_face_owners
 
-    F, owner = boundary_faces_with_owner(T)
+    F, owner = boundary_face_owners(T)
     return owner[SurfaceIndex(V, F).query(P).face]
 
 

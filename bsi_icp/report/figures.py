@@ -178,9 +178,9 @@ def distance_renders(pair: str, F, T, G, deformed: dict[str, np.ndarray], vmax: 
     dist = {m: index.query(D).dist / diag for m, D in deformed.items()}
     vmax = vmax or max(max(float(np.percentile(d, 99)) for d in dist.values()), 1e-12)
     norm = matplotlib.colors.Normalize(0.0, vmax)
-    cmap = plt.get_cmap("magma_r")
+    cmap = colormap("magma_r")
     n = len(deformed)
-    fig = plt.figure(figsize=(3.3 * n + 1.2, 3.6))
+    fig = figure((3.3 * n + 1.2, 3.6))
     for i, (m, D) in enumerate(deformed.items()):
         ax = fig.add_subplot(1, n, 1 + i, projection="3d")
         _surface(ax, D, F, cmap(norm(dist[m][F].mean(axis=1))),
