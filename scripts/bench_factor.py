@@ -6,7 +6,7 @@ rotations of the rest pose), and the reduced Newton matrix of ``ipm`` over every
 
     K = P/mag + Σ_i Z_iᵀ H_i Z_i,    (H_i)_ab = tr(C_a G_i C_b G_i),
 
-assembled by the solver's own ``_Assembler`` with G_i = I (a Cholesky's cost depends on the
+assembled by the solver's own ``NewtonAssembler`` with G_i = I (a Cholesky's cost depends on the
 pattern only, which is the same at every iteration). PARDISO (the default factorization) then
 analyses it once and refactors it three times, in double precision and in single precision;
 the single factor's solve is refined once in double. Next to it: the dense matrix product's
@@ -29,7 +29,8 @@ import scipy.sparse as sp
 from bench_solvers import instance
 from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import pardiso
-from bsi_icp.sv.solvers.ipm import _Assembler, _groups
+from bsi_icp.sv.solvers.ipm_blocks import lmi_groups
+from bsi_icp.sv.solvers.ipm_newton import NewtonAssembler
 
 
 def newton_matrix(size: int) -> tuple[int, sp.csc_matrix]:
@@ -42,9 +43,9 @@ def newton_matrix(size: int) -> tuple[int, sp.csc_matrix]:
         raise SystemExit("bench_factor: the bench round has equalities; expected none")
     P = sp.csr_matrix(p.P)
     P = P / max(np.abs(P.data).max(), 1e-300)
-    groups = _groups(p, np.zeros(p.N), 1e-7)
+    groups = lmi_groups(p, np.zeros(p.N), 1e-7)
     Ain = sp.csr_matrix(p.Ain) if p.Ain is not None and p.Ain.shape[0] else None
-    asm = _Assembler(P, groups, Ain, p.N)
+    asm = NewtonAssembler(P, groups, Ain, p.N)
     eye = [np.ascontiguousarray(np.broadcast_to(np.eye(g.p), (g.k, g.p, g.p))) for g in groups]
     K = asm.matrix([g.local_schur(G) for g, G in zip(groups, eye)],
                    np.ones(Ain.shape[0]) if Ain is not None else None, 1e-8)

@@ -107,7 +107,7 @@ def test_a_round_uncertified_after_the_resolve_ends_the_run_with_the_last_certif
     assert good.certified
 
     class FailsFromRound:
-        """clarabel for the first ``ok`` solves, then an x outside the bounds."""
+        """clarabel for phase I and the first ``ok`` rounds, then an x outside the bounds."""
 
         name = "fails"
 
@@ -115,6 +115,8 @@ def test_a_round_uncertified_after_the_resolve_ends_the_run_with_the_last_certif
             self.ok, self.calls, self.inner = ok, 0, Violating()
 
         def solve(self, problem, warm=None):
+            if "t" in problem.names:          # a phase-I problem (relaxed bounds)
+                return self.inner.inner.solve(problem, warm)
             self.calls += 1
             if self.calls <= self.ok:
                 return self.inner.inner.solve(problem, warm)

@@ -133,7 +133,7 @@ def test_local_schur_assembles_the_dense_reduced_matrix(upper):
 
 
 def test_assembled_lower_triangle_matches_the_dense_reduced_matrix():
-    """_Assembler's lower triangle of K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i (+ reg I) is that of the
+    """NewtonAssembler's lower triangle of K = P + Σ_groups Σ_i Z_iᵀ H_i Z_i (+ reg I) is that of the
     dense sum, for an upper and a lower group over the same unknowns."""
     from bsi_icp.sv.solvers.ipm_newton import NewtonAssembler
 

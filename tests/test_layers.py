@@ -36,10 +36,7 @@ LAYERS = (  # top to bottom
 # Imports that break the layers today and are being removed in open work, each with the reason.
 # An entry that no longer matches an import fails the test too, so the list only shrinks.
 PENDING_UPWARD: dict[tuple[str, str], str] = {}
-PENDING_CIRCLES: dict[frozenset, str] = {
-    frozenset({"bsi_icp.sv.solvers", "bsi_icp.sv.solvers.active", "bsi_icp.sv.solvers.admm"}):
-        "get_solver's registry and the backends that build an inner backend (issue 20, part 2)",
-}
+PENDING_CIRCLES: dict[frozenset, str] = {}
 
 
 @dataclass(frozen=True)

@@ -144,7 +144,7 @@ def test_lower_triangle_alone_gives_the_full_matrix_solve(backend):
 
 @pytest.mark.parametrize("where", ["middle", "last"])
 def test_bordered_factor_splits_a_dense_column_of_a_lower_triangle(where):
-    from bsi_icp.sv.solvers.ipm import BorderedFactor
+    from bsi_icp.sv.solvers.ipm_newton import BorderedFactor
 
     rng = np.random.default_rng(3)
     L = _laplacian_3d(6, 1.0)

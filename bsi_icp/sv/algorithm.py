@@ -11,7 +11,7 @@ the initial guess, the bounds are relaxed by a scalar t (Γ_j + t, γ_j − t) a
 minimizes t until t < 0, which gives a strictly feasible start.
 
 Enforcement: a round whose result fails its certificate (measured from x,
-:func:`~bsi_icp.sv.step.certify`) is solved again by an exact backend (:func:`exact_backend`);
+:func:`~bsi_icp.sv.step.certify`) is solved again by an exact backend (the solver's ``exact``);
 a round still uncertified is not accepted and ends the run, which returns the last certified
 iterate when there is one and is marked uncertified otherwise (``Alg2Result.certified``).
 
@@ -31,8 +31,7 @@ import scipy.sparse as sp
 
 from ..errors import InfeasibleError, SolverError
 from .polar import closest_rotation
-from .solvers.base import StepSolver, WarmStart
-from .step import Bound, StepCertificate, StepProblem, StepResult, certify, pad_columns
+from .step import Bound, StepCertificate, StepProblem, StepResult, WarmStart, certify, pad_columns
 
 
 @dataclass
@@ -40,7 +39,7 @@ class Alg2Result:
     """Output of :func:`algorithm2`: the last accepted iterate, its problem and the history.
 
     ``x (N,)``; ``problem``: the round built from x's rotations; ``history``: one dict per
-    round; ``solver_state``: the :class:`~bsi_icp.sv.solvers.base.WarmStart` of the last
+    round; ``solver_state``: the :class:`~bsi_icp.sv.step.WarmStart` of the last
     solve; ``interrupted``: a Ctrl-C ended the run (``keep_on_interrupt``), x is the last
     accepted round's (from eqc: the loop was stopped after this, its best map).
     ``certificate``: x's certificate for the round that produced it (or for the first round,
@@ -67,21 +66,11 @@ class Alg2Result:
         return self.history[-1]["objective"] if self.history else float("nan")
 
 
-def exact_backend(solver) -> StepSolver:
-    """The backend that re-solves a round whose result ``solver`` could not certify: clarabel,
-    with tighter tolerances when ``solver`` is clarabel itself."""
-    from .solvers.clarabel import ClarabelSolver
-
-    if getattr(solver, "name", "") == "clarabel":
-        return ClarabelSolver(tol=1e-10, max_iter=400)
-    return ClarabelSolver()
-
-
-def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver: StepSolver, *,
+def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, solver, *,
                max_rounds: int = 20, eps: float = 1e-4, ftol: float = 1e-9,
                callback: Callable[[dict], None] | None = None, warm: WarmStart | None = None,
                phase1: bool = True, keep_on_interrupt: bool = False,
-               exact: StepSolver | None = None) -> Alg2Result:
+               exact=None) -> Alg2Result:
     """Run Algorithm 2 from ``x0``.
 
     Parameters
@@ -90,7 +79,7 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
         ``make_round(R)`` returns the StepProblem for rotations ``R (m, d, d)``.
     x0 : ndarray (N,)
         The start.
-    solver : StepSolver
+    solver : bsi_icp.sv.solvers.base.StepSolver
         Solves each round; its ``result.warm`` starts the next round's solve.
     max_rounds, eps, ftol
         Stop when the largest Frobenius change of a block is ≤ ``eps``, when the objective
@@ -101,7 +90,8 @@ def algorithm2(make_round: Callable[[np.ndarray], StepProblem], x0: np.ndarray, 
         A KeyboardInterrupt after the first accepted round ends the run with the last accepted
         round's x (``interrupted`` set); otherwise, or before it, it propagates.
     exact : StepSolver, optional
-        Re-solves a round whose result fails its certificate (default :func:`exact_backend`).
+        Re-solves a round whose result fails its certificate (default: ``solver.exact``, the
+        backend's own choice, clarabel for the conic backends; None there: no re-solve).
 
     Returns
     -------
@@ -160,7 +150,9 @@ def _certified_solve(solver, exact, prob: StepProblem, warm: WarmStart | None) -
     res = solver.solve(prob, warm=warm)
     if res.certified:
         return res, False
-    exact = exact if exact is not None else exact_backend(solver)
+    exact = exact if exact is not None else getattr(solver, "exact", None)
+    if exact is None:
+        return res, False
     try:
         again = exact.solve(prob, warm=WarmStart(x=res.x))
     except SolverError:

@@ -174,6 +174,59 @@ class StepProblem:
         return max(r["eq"], r["ineq"], r["upper"], r["lower"])
 
 
+@dataclass
+class WorkingSet:
+    """Which block bounds an active-set solve kept, for the next round's seed.
+
+    ``m``: the number of blocks of the problem they belong to; ``active``, ``tight`` and
+    ``band``: ``(2, m)`` bool (row 0 upper, row 1 lower bounds): the final working set, the
+    bounds within ``seed_slack`` of their limit and those within ``seed_band``.
+    """
+
+    m: int
+    tight: np.ndarray
+    band: np.ndarray
+    active: np.ndarray | None = None
+
+
+@dataclass
+class WarmStart:
+    """What a solve starts from; every field may be None (a cold start).
+
+    ``x (N,)``        a point near the solution: the previous round's minimizer (the exact
+                      backends solve relative to it; the active set measures its bounds there)
+    ``R (k, 3, 3)``   the rotations of x's round's lower blocks (how far the cones turned)
+    ``start_shift``   least eigenvalue the interior point's starting slacks are raised to
+    ``keep_state``    ask the interior point to return an interior iterate (``state``)
+    ``state``         an interior iterate of the same problem on fewer blocks
+                      (:class:`bsi_icp.sv.solvers.ipm_start.InteriorState`)
+    ``working``       the active set's seeds (:class:`WorkingSet`)
+    ``admm``          ADMM's copies, duals and penalty (:class:`bsi_icp.sv.solvers.admm.AdmmState`)
+    """
+
+    x: np.ndarray | None = None
+    R: np.ndarray | None = None
+    start_shift: float | None = None
+    keep_state: bool = False
+    state: object = None
+    working: WorkingSet | None = None
+    admm: object = None
+
+    def x_for(self, problem: StepProblem) -> np.ndarray | None:
+        """x as floats when it has the problem's N unknowns, else None."""
+        if self.x is None or len(self.x) != problem.N:
+            return None
+        return np.asarray(self.x, dtype=float)
+
+    def replace(self, **changes) -> "WarmStart":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class SolveInfo:
+    """Diagnostics of one solve; backends extend it with their own fields."""
+
+
 CERT_TOL = 1e-9  # relative residual a certified x may leave (the backends' margins cover it)
 
 
@@ -225,9 +278,8 @@ class StepResult:
 
     ``certificate`` is measured from x (:func:`certify`); ``status`` is "solved" only when it
     holds (a backend that reports "solved" for an x that fails it gets "uncertified").
-    ``warm`` is what a later solve of the next round starts from
-    (:class:`bsi_icp.sv.solvers.base.WarmStart`); ``info`` the backend's diagnostics
-    (a :class:`bsi_icp.sv.solvers.base.SolveInfo`).
+    ``warm`` is what a later solve of the next round starts from (:class:`WarmStart`);
+    ``info`` the backend's diagnostics (a :class:`SolveInfo`).
     """
 
     x: np.ndarray
@@ -238,8 +290,8 @@ class StepResult:
     build_s: float = 0.0
     solve_s: float = 0.0
     iterations: int = 0
-    warm: object = None
-    info: object = None
+    warm: WarmStart | None = None
+    info: SolveInfo | None = None
 
     def __post_init__(self):
         if self.status == "solved" and not self.certificate.certified:

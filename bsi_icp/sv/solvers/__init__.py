@@ -19,13 +19,13 @@ BACKENDS = ("active", "admm", "clarabel", "cvxpy", "direct", "ipm")
 
 
 def get_solver(name: str = "clarabel", **options) -> StepSolver:
-    """A backend by name.
+    """A backend for :class:`~bsi_icp.sv.step.StepProblem`, by name (docs/solver.md).
 
     Parameters
     ----------
     name : str
         One of ``BACKENDS``; ``cvxpy:SOLVER`` picks cvxpy's conic solver (``cvxpy:SCS``) and
-        ``active:INNER`` the active set's inner backend (``active:clarabel``).
+        ``active:INNER`` the backend inside the working set (``active:clarabel``).
     **options
         Fields of the backend's settings dataclass by name (``IPMSettings``, …); for
         ``active``, fields it does not have go to its inner backend.
@@ -33,14 +33,15 @@ def get_solver(name: str = "clarabel", **options) -> StepSolver:
     Returns
     -------
     StepSolver
-        The backend, with ``solve(problem, warm=None) -> StepResult``: the minimizer ``x (N,)``
-        of ½xᵀPx + qᵀx over the problem's constraints and block bounds, its objective, status
-        and typed ``info`` (iterations, certificate).
+        ``solve(problem, warm=None) -> StepResult``: the minimizer ``x (N,)`` of
+        ½xᵀPx + qᵀx + c over the problem's constraints and block bounds, its objective, its
+        certificate measured from x (``status`` "solved" only when it holds), the warm start
+        of the next round and the backend's diagnostics (``info``).
 
     Raises
     ------
     ConfigError
-        An unknown name.
+        An unknown name, or a settings field the backend does not have.
     """
     base, _, sub = name.partition(":")
     if base == "clarabel":
@@ -54,11 +55,17 @@ def get_solver(name: str = "clarabel", **options) -> StepSolver:
     if base == "admm":
         from .admm import AdmmSolver
 
+        fallback = options.get("fallback", "clarabel")
+        if fallback not in (None, "clarabel"):
+            return AdmmSolver(fallback_solver=get_solver(fallback), **options)
         return AdmmSolver(**options)
     if base == "active":
-        from .active import ActiveSetSolver
+        from .active import ActiveSetSolver, ActiveSettings
 
-        return ActiveSetSolver(inner=sub or "ipm", **options)
+        own = {k: v for k, v in options.items() if k in ActiveSettings.__dataclass_fields__}
+        inner_name = own.pop("inner", None) or sub or "ipm"
+        inner = get_solver(inner_name, **{k: v for k, v in options.items() if k not in ActiveSettings.__dataclass_fields__})
+        return ActiveSetSolver(inner_solver=inner, inner=inner_name, **own)
     if base == "ipm":
         from .ipm import IPMSolver
 

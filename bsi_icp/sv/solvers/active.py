@@ -91,8 +91,8 @@ def restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
 class ActiveSettings:
     """Settings of :class:`ActiveSetSolver`.
 
-    ``inner``: the backend of the relaxations (a :func:`~bsi_icp.sv.solvers.get_solver` name;
-    "clarabel" or "ipm"), with ``inner_options`` (its settings' fields by name, as pairs).
+    ``inner``: the backend of the relaxations ("ipm" or "clarabel"; :func:`~bsi_icp.sv.solvers.get_solver`
+    builds any other by name), with ``inner_options`` (its settings' fields by name, as pairs).
     ``margin``: relative tightening of the bounds in the relaxations; ``near``: a bound within
     this relative slack joins the working set; ``cert_tol``: the certificate's relative
     residual; ``max_outer``: relaxations per solve; ``grow``: the fraction of the blocks added
@@ -152,8 +152,13 @@ class ActiveSetSolver:
 
     name = "active"
 
-    def __init__(self, settings: ActiveSettings | None = None, **overrides):
-        from . import get_solver
+    def __init__(self, settings: ActiveSettings | None = None, inner_solver=None, **overrides):
+        """``inner_solver``: the relaxations' backend as an object (default: built from
+        ``settings.inner``); further keywords: fields of :class:`ActiveSettings`, and those it
+        does not have go to the inner backend."""
+        from ...errors import ConfigError
+        from .clarabel import ClarabelSolver
+        from .ipm import IPMSolver
 
         known = set(ActiveSettings.__dataclass_fields__)
         inner_opts = {k: v for k, v in overrides.items() if k not in known}
@@ -161,11 +166,27 @@ class ActiveSetSolver:
         if inner_opts:  # the inner backend's settings by name
             named["inner_options"] = tuple(sorted(inner_opts.items()))
         self.settings = cfg = settings_of(ActiveSettings, settings, named)
-        self.inner = get_solver(cfg.inner, **dict(cfg.inner_options))
+        inner = inner_solver
+        if inner is None:
+            kinds = {"ipm": IPMSolver, "clarabel": ClarabelSolver}
+            if cfg.inner not in kinds:
+                raise ConfigError(f"active: inner backend {cfg.inner!r}: ActiveSetSolver builds ipm or clarabel; "
+                                  "pass another as an object (get_solver('active:NAME') does)")
+            inner = kinds[cfg.inner](**dict(cfg.inner_options))
+        self.inner = inner
         # the structured interior point cannot take general equalities and may stall on a
         # degenerate round: clarabel then solves that relaxation (counted in info.fallbacks)
-        self.exact = get_solver("clarabel") if cfg.inner != "clarabel" else None
+        self._fallback = ClarabelSolver() if inner.name != "clarabel" else None
         self.fallbacks = 0
+        self._exact = None
+
+    @property
+    def exact(self):
+        """Clarabel, which Algorithm 2 asks when a result fails its certificate (with tighter
+        tolerances when it is the inner backend already)."""
+        if self._exact is None:
+            self._exact = self._fallback if self._fallback is not None else self.inner.exact
+        return self._exact
 
     # ------------------------------------------------------------------ pieces
     def _relaxation(self, p: StepProblem, keep: np.ndarray) -> StepProblem:
@@ -249,10 +270,10 @@ class ActiveSetSolver:
         try:
             return self.inner.solve(p, warm=warm)
         except SolverError:
-            if self.exact is None:
+            if self._fallback is None:
                 raise
             self.fallbacks += 1
-            return self.exact.solve(p, warm=warm)
+            return self._fallback.solve(p, warm=warm)
 
     # -------------------------------------------------------------------- solve
     def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:

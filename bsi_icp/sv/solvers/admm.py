@@ -361,9 +361,30 @@ class AdmmSolver:
 
     name = "admm"
 
-    def __init__(self, settings: AdmmSettings | None = None, **overrides):
-        self.settings = settings_of(AdmmSettings, settings, overrides)
+    def __init__(self, settings: AdmmSettings | None = None, fallback_solver=None, **overrides):
+        """``fallback_solver``: the exact backend as an object (default: clarabel when
+        ``settings.fallback`` is "clarabel"; :func:`~bsi_icp.sv.solvers.get_solver` builds
+        others by name); further keywords: fields of :class:`AdmmSettings`."""
+        from ...errors import ConfigError
+        from .clarabel import ClarabelSolver
+
+        self.settings = cfg = settings_of(AdmmSettings, settings, overrides)
+        if fallback_solver is None and cfg.fallback is not None:
+            if cfg.fallback != "clarabel":
+                raise ConfigError(f"admm: fallback {cfg.fallback!r}: AdmmSolver builds clarabel; pass another "
+                                  "as fallback_solver (get_solver('admm', fallback=NAME) does)")
+            fallback_solver = ClarabelSolver()
+        self.fallback_solver = fallback_solver
         self._structures: OrderedDict = OrderedDict()
+
+    @property
+    def exact(self):
+        """The exact backend Algorithm 2 asks when a result fails its certificate."""
+        if self.fallback_solver is None:
+            from .clarabel import ClarabelSolver
+
+            self.fallback_solver = ClarabelSolver()
+        return self.fallback_solver
 
     # -------------------------------------------------------------- structure and factors
     def _get_structure(self, p: StepProblem) -> _Structure:
@@ -461,9 +482,7 @@ class AdmmSolver:
         solve_s = time.perf_counter() - t0 - t_build
         if x_best is None:
             if cfg.fallback:
-                from . import get_solver
-
-                res = get_solver(cfg.fallback).solve(problem)
+                res = self.fallback_solver.solve(problem)
                 info.fallback, info.admm_iterations = cfg.fallback, total_iter
                 return dataclasses.replace(res, certificate=certify(problem, res.x, cfg.cert_tol),
                                            warm=WarmStart(x=res.x.copy(), admm=state), info=info,

@@ -1,9 +1,11 @@
 """The interface every step-problem backend implements, and the types they exchange.
 
 A backend is a :class:`StepSolver`: ``solve(problem, warm=None) -> StepResult``. It returns x
-(N,) with its :class:`~bsi_icp.sv.step.Certificate` measured from x, the :class:`WarmStart`
-that the next round's solve may start from, and its diagnostics as a :class:`SolveInfo`
-(a backend's own subclass). Settings are one frozen dataclass per backend
+(N,) with its :class:`~bsi_icp.sv.step.StepCertificate` measured from x, the
+:class:`~bsi_icp.sv.step.WarmStart` that the next round's solve may start from, and its
+diagnostics as a :class:`~bsi_icp.sv.step.SolveInfo` (a backend's own subclass). These types
+live in the core (:mod:`bsi_icp.sv.step`), so that Algorithm 2 uses them without importing a
+backend; they are re-exported here. Settings are one frozen dataclass per backend
 (``IPMSettings``, ``ActiveSettings``, …), passed whole or overridden by name:
 ``IPMSolver(opt_tol=1e-3)`` is ``IPMSolver(IPMSettings(opt_tol=1e-3))``.
 """
@@ -11,66 +13,10 @@ that the next round's solve may start from, and its diagnostics as a :class:`Sol
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-import numpy as np
-
 from ...errors import ConfigError
-from ..step import StepProblem, StepResult
-
-
-@dataclass
-class WorkingSet:
-    """Which block bounds an active-set solve kept, for the next round's seed.
-
-    ``m``: the number of blocks of the problem they belong to; ``active``, ``tight`` and
-    ``band``: ``(2, m)`` bool (row 0 upper, row 1 lower bounds): the final working set, the
-    bounds within ``seed_slack`` of their limit and those within ``seed_band``.
-    """
-
-    m: int
-    tight: np.ndarray
-    band: np.ndarray
-    active: np.ndarray | None = None
-
-
-@dataclass
-class WarmStart:
-    """What a solve starts from; every field may be None (a cold start).
-
-    ``x (N,)``        a point near the solution: the previous round's minimizer (the exact
-                      backends solve relative to it; the active set measures its bounds there)
-    ``R (k, 3, 3)``   the rotations of x's round's lower blocks (how far the cones turned)
-    ``start_shift``   least eigenvalue the interior point's starting slacks are raised to
-    ``keep_state``    ask the interior point to return an interior iterate (``state``)
-    ``state``         an interior iterate of the same problem on fewer blocks
-                      (:class:`bsi_icp.sv.solvers.ipm.start.InteriorState`)
-    ``working``       the active set's seeds (:class:`WorkingSet`)
-    ``admm``          ADMM's copies, duals and penalty (:class:`bsi_icp.sv.solvers.admm.AdmmState`)
-    """
-
-    x: np.ndarray | None = None
-    R: np.ndarray | None = None
-    start_shift: float | None = None
-    keep_state: bool = False
-    state: object = None
-    working: WorkingSet | None = None
-    admm: object = None
-
-    def x_for(self, problem: StepProblem) -> np.ndarray | None:
-        """x as floats when it has the problem's N unknowns, else None."""
-        if self.x is None or len(self.x) != problem.N:
-            return None
-        return np.asarray(self.x, dtype=float)
-
-    def replace(self, **changes) -> "WarmStart":
-        return dataclasses.replace(self, **changes)
-
-
-@dataclass
-class SolveInfo:
-    """Diagnostics of one solve; backends extend it with their own fields."""
+from ..step import SolveInfo, StepProblem, StepResult, WarmStart, WorkingSet  # noqa: F401
 
 
 @runtime_checkable
@@ -85,6 +31,12 @@ class StepSolver(Protocol):
     name: str
 
     def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult: ...
+
+    @property
+    def exact(self) -> "StepSolver | None":
+        """The backend that solves again a problem whose result this one could not certify
+        (Algorithm 2 does), or None."""
+        ...
 
 
 def settings_of(cls, settings, overrides: dict):

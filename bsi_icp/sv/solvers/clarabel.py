@@ -135,6 +135,15 @@ class ClarabelSolver:
         if extra:  # Clarabel's own settings by name (as DefaultSettings fields)
             named["options"] = tuple(sorted(extra.items()))
         self.settings = settings_of(ClarabelSettings, settings, named)
+        self._exact = None
+
+    @property
+    def exact(self) -> "ClarabelSolver":
+        """Clarabel at tighter tolerances: Algorithm 2 asks it when a result fails its certificate."""
+        if self._exact is None:
+            self._exact = ClarabelSolver(self.settings, tol=min(self.settings.tol, 1e-10),
+                                         max_iter=max(self.settings.max_iter, 400))
+        return self._exact
 
     def assemble(self, problem: StepProblem, x_ref: np.ndarray | None = None, scale: bool = True):
         """(P_upper, q, A, b, cone list) in Clarabel's form, in the shifted unknown d = x − x_ref."""

@@ -107,6 +107,13 @@ class CvxpySolver:
                                                          "options": tuple(sorted(opts.items()))})
         self.name = "cvxpy" if solver == "CLARABEL" else f"cvxpy:{solver}"
 
+    @property
+    def exact(self):
+        """The clarabel backend: Algorithm 2 asks it when a result fails its certificate."""
+        from .clarabel import ClarabelSolver
+
+        return ClarabelSolver()
+
     def model(self, problem: StepProblem, x_ref: np.ndarray | None = None):
         """(cvxpy.Problem, d variable) for ``problem`` in d = x − x_ref (as the clarabel
         backend: the objective relative to a point near the solution is well scaled)."""

@@ -42,6 +42,7 @@ class DirectSolver:
     def __init__(self, settings: DirectSettings | None = None, **overrides):
         self.settings = settings_of(DirectSettings, settings, overrides)
         self.reg = self.settings.regularization
+        self.exact = None  # the KKT solve is exact: nothing to solve again
         self._key = None
         self._lu = None
 

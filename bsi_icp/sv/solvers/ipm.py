@@ -129,6 +129,16 @@ class IPMSolver:
     def __init__(self, settings: IPMSettings | None = None, **overrides):
         self.settings = settings_of(IPMSettings, settings, overrides)
         self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
+        self._exact = None
+
+    @property
+    def exact(self):
+        """The clarabel backend: Algorithm 2 asks it when a result fails its certificate."""
+        if self._exact is None:
+            from .clarabel import ClarabelSolver
+
+            self._exact = ClarabelSolver()
+        return self._exact
 
     def solve(self, problem: StepProblem, warm: WarmStart | None = None) -> StepResult:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
