@@ -43,11 +43,20 @@ def test_point_cloud(tmp_path, ext):
         load_surface(tmp_path / f"c.{ext}", allow_point_cloud=False)
 
 
+def _canonical(F):
+    """Each triangle rotated to start at its smallest index (orientation kept), rows sorted."""
+    F = np.asarray(F)
+    r = np.argmin(F, axis=1)
+    G = np.stack([F[np.arange(len(F)), (r + k) % 3] for k in range(3)], axis=1)
+    return G[np.lexsort(G.T[::-1])]
+
+
 def test_quads_are_triangulated(tmp_path):
     p = tmp_path / "q.obj"
     p.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
     s = load_surface(p)
-    np.testing.assert_array_equal(s.F, [[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_array_equal(_canonical(s.F), [[0, 1, 2], [0, 2, 3]])
+    assert any("triangulated 1 face lines" in r for r in s.repairs)
 
 
 BAD = {
