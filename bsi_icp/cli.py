@@ -26,18 +26,24 @@ def _optional(module: str):
 _ROTATIONS_HELP = "SO(3) geodesics and weighted Karcher means (paper 6.3)."
 
 
+_ROTATIONS_STUB = typer.Typer()   # one instance, so that the built command can be reused
+_ATTACHED: list = []
+
+
 def _register_commands(argv: list[str] | None = None):
-    for name in ("bsi_icp.commands.deform", "bsi_icp.commands.register", "bsi_icp.commands.apply",
-                 "bsi_icp.commands.sweep"):
-        mod = _optional(name)
-        if mod is not None and hasattr(mod, "attach"):
-            mod.attach(app)
+    if not _ATTACHED:   # once: main() may run many times in one process (tests, fuzzing)
+        _ATTACHED.append(True)
+        for name in ("bsi_icp.commands.deform", "bsi_icp.commands.register", "bsi_icp.commands.apply",
+                     "bsi_icp.commands.sweep"):
+            mod = _optional(name)
+            if mod is not None and hasattr(mod, "attach"):
+                mod.attach(app)
     args = sys.argv[1:] if argv is None else argv
     app.registered_groups = [g for g in app.registered_groups if g.name != "rotations"]  # main() runs again in tests
     if next((a for a in args if not a.startswith("-")), None) != "rotations":
         # listed by --help without importing it (numpy, scipy and numba: most of the start-up)
         if importlib.util.find_spec("bsi_icp.commands.rotations") is not None:
-            app.add_typer(typer.Typer(), name="rotations", help=_ROTATIONS_HELP)
+            app.add_typer(_ROTATIONS_STUB, name="rotations", help=_ROTATIONS_HELP)
         return
     rot = _optional("bsi_icp.commands.rotations")
     if rot is not None and hasattr(rot, "app"):

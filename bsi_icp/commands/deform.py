@@ -11,14 +11,15 @@ import typer
 def deform_cmd(config: Path = typer.Argument(..., help="deformation config (YAML)"),
            out: Path = typer.Option(Path("out/deform"), "-o", "--out", help="output folder"),
            solver: Optional[str] = typer.Option(None, help="backend: admm, clarabel, cvxpy[:SOLVER]"),
-           quiet: bool = typer.Option(False, "-q", "--quiet")):
+           quiet: bool = typer.Option(False, "-q", "--quiet"),
+           overwrite: bool = typer.Option(False, "--overwrite", help="replace a non-empty output folder (whole)")):
     """Handle-based volumetric deformation of a tet mesh (paper Figures 1, 2)."""
-    from ..atomic import output_dir
+    from ..atomic import output_folder
     from ..config_io import load_config
     from ..deform import DeformConfig, deform as run, write_outputs
 
     cfg = load_config(config, DeformConfig, {"solver": solver})
-    output_dir(out)
+    stage = output_folder(out, overwrite)   # checked before the work; replaced whole once complete
 
     def progress(entry):
         if quiet:
@@ -31,8 +32,9 @@ def deform_cmd(config: Path = typer.Argument(..., help="deformation config (YAML
                        f"max|dA|={entry['max_change']:.3g} {entry['seconds']:.2f}s")
 
     # Ctrl-C keeps the map reached so far: it is written, then the exit code is 130
-    result = run(cfg, base=config.parent, progress=progress, keep_on_interrupt=True)
-    write_outputs(out, result, cfg)
+    with stage as tmp:
+        result = run(cfg, base=config.parent, progress=progress, keep_on_interrupt=True)
+        write_outputs(tmp, result, cfg)
     m = result["metrics"]
     typer.echo(f"{cfg.energy}/{m['space']} k={cfg.k:g}: conformal max {m['conformal_max']:.4g}, "
                f"isometric max {m['isometric_max']:.4g}, sigma in [{m['sigma_min']:.4g}, {m['sigma_max']:.4g}], "

@@ -26,9 +26,10 @@ def register_cmd(
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="same-connectivity or a surface file"),
     seed: Optional[int] = typer.Option(None, help="random seed"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace a non-empty output folder (whole, never mixed)"),
 ):
     """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
-    from ..atomic import output_dir
+    from ..atomic import output_folder
     from ..config_io import load_config
     from ..registration.api import register
     from ..registration.config import RegistrationConfig
@@ -38,14 +39,19 @@ def register_cmd(
                  "iterations": iterations, "solver": solver, "seed": seed,
                  "landmarks": str(landmarks) if landmarks else None}
     if config is not None:
-        cfg = load_config(config, RegistrationConfig, overrides)
+        cfg = load_config(config, RegistrationConfig, overrides, strict=True)
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
         cfg = {k: v for k, v in overrides.items() if v is not None}
-    output_dir(out)   # before the work: a folder that cannot be written would lose the result
-    _announce_compiling()
-    # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
-    res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
-    res.save(out)
+    # before the work: a folder that cannot be written would lose the result; all files are
+    # written into a staging folder that replaces -o only once complete
+    with output_folder(out, overwrite) as tmp:
+        _announce_compiling()
+        # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
+        res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
+        res.save(tmp)
+    for role, done in res.repairs.items():
+        if done:
+            typer.echo(f"{role} repaired for the computation (the output keeps the file's mesh): {'; '.join(done)}")
     typer.echo(res.summary())
     typer.echo(f"outputs in {out}")
     stopped = res.metrics.get("interrupted_at")
@@ -63,16 +69,17 @@ def _announce_compiling() -> None:
 
 
 def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="output folder"),
-             seed: int = typer.Option(0, help="random seed of the generated pair"),
+             seed: int = typer.Option(0, min=0, max=2**32 - 1, help="random seed of the generated pair"),
              solver: Optional[str] = typer.Option(None, help="backend for bsi-ICP"),
-             quiet: bool = typer.Option(False, "-q", "--quiet")):
+             quiet: bool = typer.Option(False, "-q", "--quiet"),
+             overwrite: bool = typer.Option(False, "--overwrite", help="replace a non-empty output folder (whole)")):
     """Generate a pair (a shape and a bent, scaled, noisy copy), register it with both methods."""
-    from ..atomic import output_dir
+    from ..atomic import output_folder
     from ..registration.demo import run_demo
 
-    output_dir(out)
-    _announce_compiling()
-    run_demo(out, seed=seed, solver=solver, progress=not quiet, echo=typer.echo)
+    with output_folder(out, overwrite) as tmp:
+        _announce_compiling()
+        run_demo(tmp, seed=seed, solver=solver, progress=not quiet, echo=typer.echo, shown=out)
 
 
 def attach(app: typer.Typer) -> None:

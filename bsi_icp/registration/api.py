@@ -2,6 +2,17 @@
 
 load + validate → align (similarity) → cage around the aligned source, Φ(S) = W U → HKS on
 S and T → ICP loop (bsi-ICP or baseline) → metrics measured on the output → result.
+
+The computation runs on the repaired surfaces (``Surface.V, F``); the output is the source as
+its file stores it (``Surface.file``): every file vertex is embedded in the cage (the rows of
+W at the repaired vertex it coincides with, else its own barycentric or MLS row) and moved by
+the cage map, so the deformed source has the file's vertices, in order, and its faces.
+Landmark and ground-truth indices are file indices.
+
+Unit free: the computation runs on x̂ = (x − c)/d with c the centre and d the diagonal of the
+bounding box of source and target together, so no tolerance depends on the coordinates' unit
+or offset; the outputs (deformed source, cages, alignment, correspondence points) are mapped
+back by x = d x̂ + c, and the metrics are relative (distances over the target's diagonal).
 """
 
 from __future__ import annotations
@@ -79,6 +90,69 @@ def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
     return V @ M[:3, :3].T + M[:3, 3]
 
 
+def _frame(*Vs: np.ndarray) -> tuple[np.ndarray, float]:
+    """(c (3,), d): centre and diagonal of the bounding box of all the points ``Vs``."""
+    lo = np.min([V.min(axis=0) for V in Vs], axis=0)
+    hi = np.max([V.max(axis=0) for V in Vs], axis=0)
+    d = float(np.linalg.norm(hi - lo))
+    if not np.isfinite(d) or d <= 0.0:
+        raise InputError(f"source and target span {d:g} (all their points coincide or overflow); nothing to register")
+    return 0.5 * (lo + hi), d
+
+
+def _normalized(S, c: np.ndarray, d: float):
+    """A copy of the Surface ``S`` (and its file's vertices) in the frame x̂ = (x − c)/d."""
+    from dataclasses import replace
+
+    f = S.file
+    return replace(S, V=(S.V - c) / d, file=None if f is None else replace(f, V=(f.V - c) / d))
+
+
+def _similarity_back(M: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
+    """The 4×4 map x ↦ d·M((x − c)/d) + c: ``M`` of the normalized frame in the input's units."""
+    N = np.eye(4)
+    N[:3, :3] /= d
+    N[:3, 3] = -c / d
+    Ninv = np.eye(4)
+    Ninv[:3, :3] *= d
+    Ninv[:3, 3] = c
+    return Ninv @ np.asarray(M, dtype=float) @ N
+
+
+def _file_of(S):
+    from ..mesh.io import MeshFile
+
+    return S.file if S.file is not None else MeshFile(S.path, S.V, S.F, np.arange(len(S.V)))
+
+
+def _file_weights(W, to_surface: np.ndarray, CV: np.ndarray, CT: np.ndarray, P: np.ndarray):
+    """Rows of the cage embedding for the file vertices ``P (n0, 3)``: row ``to_surface[j]``
+    of W where the file vertex is a surface vertex, a new embedding where a repair removed it."""
+    import scipy.sparse as sp
+
+    from ..mesh import embedding
+
+    kept = np.flatnonzero(to_surface >= 0)
+    gone = np.flatnonzero(to_surface < 0)
+    if not len(gone):
+        return W[to_surface]
+    blocks = [W[to_surface[kept]], embedding.embed(CV, CT, P[gone])]
+    order = np.argsort(np.r_[kept, gone])
+    return sp.vstack(blocks).tocsr()[order]
+
+
+def _file_landmarks(lm, path, S, mf):
+    """Landmarks read in the file's numbering, moved to the repaired surface's numbering."""
+    from .correspondences import Landmarks
+
+    src = mf.to_surface[lm.source]
+    if (src < 0).any():
+        i = int(lm.source[np.flatnonzero(src < 0)[0]])
+        raise InputError(f"{path}: source vertex {i} was removed by the repair of {S.path} "
+                         f"({'; '.join(S.repairs)}); choose a vertex of a face")
+    return Landmarks(src, lm.target, lm.target_vertex)
+
+
 def register(source, target, config=None, ground_truth=None, seed: int | None = None,
              progress: bool | Callable[[dict], None] = False, keep_on_interrupt: bool = False) -> RegistrationResult:
     """Register ``source`` S onto ``target`` T by a cage map Φ (paper §6.2).
@@ -137,7 +211,24 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     T = _surface(target, "target")
     if S.is_point_cloud or len(S.F) == 0:
         raise InputError(f"{S.path}: the source must be a triangle mesh (the target may be a point cloud)")
-    gt = _ground_truth(ground_truth, S, T)
+    for X, role in ((S, "source"), (T, "target")):   # HKS needs a few eigenpairs of each Laplacian
+        if len(X.V) < 4:
+            raise MeshError(f"{X.path}: the {role} has {len(X.V)} vertices and {len(X.F)} faces (after repairs); "
+                            f"registration needs a surface of at least 4 vertices")
+    gt = _ground_truth(ground_truth, S, T)   # per file vertex of the source, in the input's units
+    S_in, T_in = S, T
+    c, d = _frame(_file_of(S).V, _file_of(T).V)
+    S, T = _normalized(S, c, d), _normalized(T, c, d)
+    s_file, t_file = _file_of(S), _file_of(T)
+    lm = None   # read before the work: a bad file is reported at once
+    if cfg.landmarks:   # the file's indices, of the source and target as stored
+        lm = _file_landmarks(corr_mod.load_landmarks(cfg.landmarks, len(s_file.V), _file_of(T_in).V),
+                             cfg.landmarks, S, s_file)
+        lm.target = (lm.target - c) / d
+    if cfg.cage_file:
+        from ..mesh.io import load_tetmesh
+
+        cage_file = load_tetmesh(cfg.cage_file)
 
     t0 = time.perf_counter()
     al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed)
@@ -145,11 +236,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["align"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    if cfg.cage_file:
-        from ..mesh.io import load_tetmesh
-
-        CV, CT = load_tetmesh(cfg.cage_file)  # in the source's frame: aligned like the source
-        CV = _apply(al.matrix, CV)
+    if cfg.cage_file:   # in the source's frame: aligned like the source
+        CV, CT = _apply(al.matrix, (cage_file[0] - c) / d), cage_file[1]
         cage_kind = "file"
     else:
         CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
@@ -164,7 +252,6 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
     scene = corr_mod.target_index(T.V, T.F if len(T.F) else None)
     TF = T.F if len(T.F) else None
-    lm = corr_mod.load_landmarks(cfg.landmarks, len(S.V), T.V) if cfg.landmarks else None
     opts = corr_mod.CorrespondenceOptions(
         hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
         normalize=True, landmarks=lm, landmark_weight=cfg.landmark_weight / max(len(lm), 1) if lm else 0.0,
@@ -187,6 +274,12 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     deformed = W @ state.U
     est = estimation(cfg.method)
     scale = est.distortion_scale(state.scale)
+    SV_file = _apply(al.matrix, s_file.V)
+    W_file = _file_weights(W, s_file.to_surface, cage.V, cage.T, SV_file)
+    deformed_file = W_file @ state.U
+    # back to the input's units
+    M_in = _similarity_back(al.matrix, c, d)
+    deformed_in = deformed_file * d + c
     A = cage.jacobians(state.U)
     vol_scale = metrics.volume_scale(1.0, float(np.sum(np.linalg.det(A) * cage.volumes)))
     per = metrics.tet_distortion(A, scale if scale is not None else vol_scale)
@@ -198,7 +291,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["fit_rms"] = float(final.stats["rms_distance"]) / diag
     from .vertex_maps import vertex_maps
 
-    per_vertex = vertex_maps(SV, deformed, cage.V, cage.T, per["scaled_isometric"], scene)
+    # per file vertex, like the deformed source written; distances in the input's units
+    per_vertex = vertex_maps(SV_file, deformed_file, cage.V, cage.T, per["scaled_isometric"], scene)
+    per_vertex["distance"] = per_vertex["distance"] * d
     summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
     summary["scale"] = float(scale if scale is not None else vol_scale)
     summary.update(est.final(state.stage))
@@ -208,8 +303,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["cage_kind"] = cage_kind
     summary["certificate"] = state.certificate
     if gt is not None:
-        summary.update(metrics.ground_truth_error(deformed, gt))
-        summary["gt_initial_mean"] = metrics.ground_truth_error(S.V if cfg.align == "none" else SV, gt)["gt_mean"]
+        s_in = _file_of(S_in).V
+        summary.update(metrics.ground_truth_error(deformed_in, gt))
+        summary["gt_initial_mean"] = metrics.ground_truth_error(s_in if cfg.align == "none" else _apply(M_in, s_in),
+                                                                gt)["gt_mean"]
     timings["total"] = time.perf_counter() - t_all
     per_tet = {k: per[k] for k in ("sigma_min", "sigma_max", "det", "isometric", "scaled_isometric",
                                     "conformal", "flipped")}
@@ -217,29 +314,35 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     corr_arrays = {k: getattr(last, k) for k in ("fwd_src", "fwd_pts", "fwd_w", "bwd_tgt", "bwd_pts",
                                                  "bwd_corners", "bwd_bary", "bwd_w", "lm_src", "lm_pts", "lm_w")} \
         if last is not None else {}
+    for k in ("fwd_pts", "bwd_pts", "lm_pts"):   # points; the rest are indices and weights
+        if corr_arrays.get(k) is not None:
+            corr_arrays[k] = np.asarray(corr_arrays[k]) * d + c
     return RegistrationResult(
-        method=cfg.method, source_V=S.V, source_F=S.F, target_V=T.V, target_F=T.F, deformed_V=deformed,
-        cage_V=cage.V, cage_U=state.U, cage_T=cage.T, alignment=al.matrix, scale=summary["scale"],
+        method=cfg.method, source_V=_file_of(S_in).V, source_F=s_file.F, target_V=_file_of(T_in).V,
+        target_F=t_file.F, deformed_V=deformed_in,
+        cage_V=cage.V * d + c, cage_U=state.U * d + c, cage_T=cage.T, alignment=M_in, scale=summary["scale"],
         metrics=summary, history=state.history, timings=timings,
         config=cfg.model_dump(mode="json"), per_tet=per_tet, per_vertex=per_vertex, correspondences=corr_arrays,
         source_path=S.path if isinstance(source, (str, Path)) else None,
-        target_path=T.path if isinstance(target, (str, Path)) else None)
+        target_path=T.path if isinstance(target, (str, Path)) else None,
+        source_file=S_in.file, repairs={"source": list(S.repairs), "target": list(T.repairs)})
 
 
 def _ground_truth(spec, S, T):
     if spec is None:
         return None
+    SV, TV = _file_of(S).V, _file_of(T).V
     if spec == "same-connectivity":
-        if len(S.V) != len(T.V):
+        if len(SV) != len(TV):
             raise InputError(f"ground truth by shared connectivity needs equal vertex counts: "
-                             f"{S.path} has {len(S.V)}, {T.path} has {len(T.V)}")
-        return T.V
+                             f"{S.path} has {len(SV)}, {T.path} has {len(TV)}")
+        return TV
     from ..mesh.io import load_surface
 
-    G = load_surface(spec, allow_point_cloud=True)
-    if len(G.V) != len(S.V):
-        raise InputError(f"{spec}: ground truth needs one point per source vertex ({len(S.V)}), has {len(G.V)}")
-    return G.V
+    G = _file_of(load_surface(spec, allow_point_cloud=True)).V
+    if len(G) != len(SV):
+        raise InputError(f"{spec}: ground truth needs one point per source vertex ({len(SV)}), has {len(G)}")
+    return G
 
 
 def _progress(progress, cfg):

@@ -12,8 +12,10 @@ DEMO_CONFIG = {"align": "similarity", "cage": "enclosing", "cage_tets": 800, "it
                "delta_r": 1.3, "hks_eigenpairs": 50}
 
 
-def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool = True, echo=print) -> dict:
-    """Register the demo pair with bsi-ICP and the baseline; write both results and a summary."""
+def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool = True, echo=print,
+             shown: Path | None = None) -> dict:
+    """Register the demo pair with bsi-ICP and the baseline; write both results and a summary
+    into ``out`` (``shown``: the folder named in the messages, where ``out`` is its staging)."""
     from ..mesh.io import save_surface
     from .api import register
 
@@ -29,6 +31,8 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
         if solver and method == "bsi":
             cfg["solver"] = solver
         res = register(src, tgt, cfg, ground_truth="same-connectivity", progress=progress)
+        if shown is not None:   # registration.json names the pair where it will be, not in the staging folder
+            res.source_path, res.target_path = Path(shown) / "pair" / src.name, Path(shown) / "pair" / tgt.name
         res.save(out / method)
         echo(res.summary())
         rows[method] = {k: res.metrics[k] for k in ("gt_mean", "gt_max", "fit_rms", "scaled_isometric_max",
@@ -41,5 +45,5 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
     for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "isometric_max", "flipped", "surface_flipped", "seconds"):
         a, b = rows["bsi"][key], rows["baseline"][key]
         echo(f"{key:24s}{a:14.5g}{b:14.5g}")
-    echo(f"results in {out}")
+    echo(f"results in {shown or out}")
     return rows

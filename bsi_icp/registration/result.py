@@ -15,7 +15,8 @@ from ..atomic import atomic_path, output_dir, write_json, write_yaml
 class RegistrationResult:
     """One registration, like open3d's RegistrationResult: one call, one object.
 
-    Arrays: ``deformed_V (n_S, 3)`` (same connectivity as the source, in the target's frame),
+    Arrays: ``source_V (n_S, 3)``, ``source_F`` the source as its file stores it (file order,
+    polygons triangulated), ``deformed_V (n_S, 3)`` its vertices moved (in the target's frame),
     ``cage_V (n_c, 3)`` rest cage (around the aligned source), ``cage_U`` deformed cage,
     ``cage_T (m, 4)``, ``alignment (4, 4)`` the similarity applied before the non-rigid stage.
     """
@@ -40,6 +41,8 @@ class RegistrationResult:
     correspondences: dict = field(default_factory=dict)
     source_path: Path | None = None
     target_path: Path | None = None
+    source_file: object | None = None     # mesh.io.MeshFile: the deformed source is written like it
+    repairs: dict = field(default_factory=dict)   # "source"/"target": what was repaired for the computation
 
     def summary(self) -> str:
         """One line: fit, distortion, flips, ground-truth error when known, total time."""
@@ -51,19 +54,22 @@ class RegistrationResult:
         return s + f", {self.timings['total']:.1f}s"
 
     def save(self, out: str | Path) -> Path:
-        """Write deformed source (input format; with ``per_vertex`` also ``*_deformed_maps.ply``
+        """Write deformed source (the input file with its vertices moved; with ``per_vertex`` also ``*_deformed_maps.ply``
         and ``.vtu``, the maps as vertex properties / point data), cage_rest.vtu,
         cage_deformed.vtu, cage_source.vtu, correspondences.npz, metrics.json, history.json,
         config.yaml and registration.json (the alignment and the paths; docs/outputs.md)."""
-        from ..mesh.io import save_surface, save_tetmesh
+        from ..mesh.io import save_like, save_surface, save_tetmesh
 
         out = output_dir(out)
         suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
-        if suffix in (".xyz", ".vtu", ".vtk"):
+        if suffix == ".xyz" or (suffix in (".vtu", ".vtk") and self.source_file is None):
             suffix = ".ply"
         stem = self.source_path.stem if self.source_path is not None else "source"
         deformed_name = f"{stem}_deformed{suffix}"
-        save_surface(out / deformed_name, self.deformed_V, self.source_F)
+        if self.source_file is not None and self.source_file.V.shape == self.deformed_V.shape:
+            save_like(out / deformed_name, self.source_file, self.deformed_V)
+        else:
+            save_surface(out / deformed_name, self.deformed_V, self.source_F)
         maps = None
         if self.per_vertex:  # the deformed source with its per-vertex maps (ParaView, MeshLab)
             maps = f"{stem}_deformed_maps"
@@ -83,7 +89,7 @@ class RegistrationResult:
         with atomic_path(out / "correspondences.npz") as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **{k: np.asarray(v) for k, v in self.correspondences.items()})
-        write_json(out / "metrics.json", {**self.metrics, "timings": self.timings})
+        write_json(out / "metrics.json", {**self.metrics, "repairs": self.repairs, "timings": self.timings})
         write_json(out / "history.json", self.history)
         write_yaml(out / "config.yaml", self.config)
         from .manifest import manifest
