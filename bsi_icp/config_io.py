@@ -12,15 +12,17 @@ A key given twice in one mapping is an error (YAML would silently keep the last)
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from .errors import ConfigError, InputError
+from .errors import ConfigError, InputError, read_text
 
 M = TypeVar("M", bound=BaseModel)
+_UNION_TAG = re.compile(r"^(function-\w+\[.*\]|[A-Z]\w*)$")   # pydantic's names of union members
 
 
 class StrictModel(BaseModel):
@@ -34,9 +36,9 @@ def parse_yaml(path: str | Path, what: str = "config") -> tuple[Any, yaml.Node |
     raise ConfigError naming the file (and line); ``what`` names the file in the message."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read the {what} ({e.strerror}); check the path") from None
+        text = read_text(path, what)   # a binary file is named, not a UnicodeDecodeError
+    except InputError as e:
+        raise ConfigError(f"{e}; check the path") from None
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
@@ -116,20 +118,25 @@ def read_yaml(path: str | Path) -> tuple[dict, yaml.Node | None]:
 
 
 def validation_message(exc: ValidationError, path, root: yaml.Node | None) -> str:
-    """The first pydantic error as ``FILE:LINE: field a.b: message``."""
-    err = exc.errors()[0]
-    loc = tuple(str(x) if not isinstance(x, int) else x for x in err["loc"])
+    """The first pydantic error as ``FILE:LINE: field a.b: message``.
+
+    A union (a file name or a generator) fails in each member: the error of the member that was
+    meant is named (not the plain-string one), without pydantic's member tags in the field."""
+    errors = exc.errors()
+    err = max(errors, key=lambda e: ("str" not in e["loc"], len(e["loc"])))
+    loc = tuple(str(x) if not isinstance(x, int) else x for x in err["loc"] if not _UNION_TAG.match(str(x)))
     field = ".".join(str(x) for x in loc) or "(top)"
     where = f"{path}:{line_of(root, loc)}" if root is not None else str(path)
     more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     return f"{where}: field {field}: {err['msg']}{more}"
 
 
-def load_config(path: str | Path, model: type[M], overrides: dict | None = None) -> M:
-    """Parse and validate a YAML config file; CLI ``overrides`` are applied on top."""
+def load_config(path: str | Path, model: type[M], overrides: dict | None = None, strict: bool = False) -> M:
+    """Parse and validate a YAML config file; CLI ``overrides`` are applied on top. ``strict``:
+    no coercion (``true`` is not 1, ``"2"`` is not 2), as the sweep configs."""
     data, root = read_yaml(path)
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     try:
-        return model.model_validate(data)
+        return model.model_validate(data, strict=strict)
     except ValidationError as exc:
         raise ConfigError(validation_message(exc, path, root)) from None

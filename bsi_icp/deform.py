@@ -12,10 +12,10 @@ import contextlib
 import io
 import time
 from pathlib import Path
-from typing import Literal, Optional, Union
+from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from . import metrics
 from .atomic import output_dir, write_json, write_yaml
@@ -30,33 +30,45 @@ from .sv.spaces import SPACES, Space
 from .mesh.io import save_tetmesh
 from .mesh.tetmesh import TetMesh
 
-Vec3 = tuple[float, float, float]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+Cells = Annotated[int, Field(ge=1)]
+MAX_CELLS = 200_000   # generated meshes: at most 1.2 million tets (6 per cell)
 
 
 class Generator(_Strict):
     """A generated mesh: ``bar`` (unit cells, size = cells per axis) or ``cube`` (unit cube)."""
 
     generator: Literal["bar", "cube", "box"]
-    cells: tuple[int, int, int] = (30, 5, 5)
+    cells: tuple[Cells, Cells, Cells] = (30, 5, 5)
     size: Optional[Vec3] = None
+
+    @model_validator(mode="after")
+    def _size(self):
+        n = self.cells[0] ** 3 if self.generator == "cube" else int(np.prod(self.cells))
+        if n > MAX_CELLS:
+            raise ValueError(f"{n} cells is more than the {MAX_CELLS} a generated mesh may have; use fewer cells")
+        if self.size is not None and min(self.size) <= 0:
+            raise ValueError(f"size must be positive, got {list(self.size)}")
+        return self
 
 
 class Select(_Strict):
     """Vertices inside an axis-aligned box (any bound may be left out), or explicit indices."""
 
-    x_min: Optional[float] = None
-    x_max: Optional[float] = None
-    y_min: Optional[float] = None
-    y_max: Optional[float] = None
-    z_min: Optional[float] = None
-    z_max: Optional[float] = None
-    vertices: Optional[list[int]] = None
+    x_min: Optional[Finite] = None
+    x_max: Optional[Finite] = None
+    y_min: Optional[Finite] = None
+    y_max: Optional[Finite] = None
+    z_min: Optional[Finite] = None
+    z_max: Optional[Finite] = None
+    vertices: Optional[list[Annotated[int, Field(ge=0)]]] = None
     corners: bool = False  # the 8 corners of the mesh's bounding box
 
 
 class Rotation(_Strict):
     axis: Vec3
-    degrees: float
+    degrees: Finite
 
 
 class Handle(_Strict):
@@ -78,7 +90,7 @@ class DeformConfig(_Strict):
     mesh: Union[str, Generator]
     handles: list[Handle]
     hard: bool = True
-    handle_weight: float = Field(1e3, gt=0)
+    handle_weight: float = Field(1e3, gt=0, allow_inf_nan=False)
     energy: str = "arap"
     space: str = "none"
     k: float = 2.0

@@ -1,6 +1,27 @@
 """Errors a user can cause. The CLI prints them as one line and exits with code 2."""
 
 
+def read_text(path, what: str = "file") -> str:
+    """The text of ``path`` (UTF-8); an :class:`InputError` naming the file when it is missing,
+    unreadable or not text (binary data)."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: the {what} is not text (byte {exc.start} is not UTF-8); give a text file") from None
+    if "\x00" in text:
+        raise InputError(f"{path}: the {what} is not text (it holds NUL bytes); give a text file")
+    return text
+
+
 class BsiIcpError(Exception):
     """Base of every error caused by input (files, configs, parameters)."""
 

@@ -30,7 +30,7 @@ from typing import Optional
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import InputError
+from .errors import InputError, read_text
 from .sv.polar import closest_rotation
 
 FORMATS = ("quaternion", "matrix", "axis-angle", "axis-angle-deg")
@@ -62,10 +62,11 @@ def to_matrix(values, fmt: str, where: str) -> np.ndarray:
     if not np.all(np.isfinite(v)):
         raise InputError(f"{where}: non-finite value in {list(values)}")
     if fmt == "quaternion":
-        norm = np.linalg.norm(v)
-        if norm < 1e-12:
+        big = float(np.abs(v).max())
+        if big < 1e-12:
             raise InputError(f"{where}: the quaternion is zero; give a non-zero (qw, qx, qy, qz)")
-        return Rotation.from_quat(np.r_[v[1:], v[0]] / norm).as_matrix()
+        v = v / big   # before the norm: squares of components near 1e300 would overflow
+        return Rotation.from_quat(np.r_[v[1:], v[0]] / np.linalg.norm(v)).as_matrix()
     if fmt == "matrix":
         M = v.reshape(3, 3)
         err = float(np.linalg.norm(M.T @ M - np.eye(3)))
@@ -77,7 +78,8 @@ def to_matrix(values, fmt: str, where: str) -> np.ndarray:
     axis, ang = v[:3], v[3]
     if fmt == "axis-angle-deg":
         ang = math.radians(ang)
-    norm = np.linalg.norm(axis)
+    big = float(np.abs(axis).max())
+    norm = big * float(np.linalg.norm(axis / big)) if big > 0 else 0.0   # no overflow at 1e300
     if norm < 1e-12:
         if abs(ang) < 1e-15:
             return np.eye(3)
@@ -284,10 +286,7 @@ def read_rotations(path: Path, fmt: Optional[str] = None) -> RotationFile:
     path = Path(path)
     if fmt is not None and fmt not in FORMATS:
         raise InputError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the file ({exc.strerror})") from None
+    text = read_text(path, "rotation file")
     if path.suffix.lower() == ".json" or text.lstrip()[:1] in ("{", "["):
         return _read_json(path, text, fmt)
     return _read_csv(path, text, fmt)

@@ -5,14 +5,35 @@ from __future__ import annotations
 import sys
 
 
+_COMMANDS: dict = {}
+
+
+def one_line(text: str) -> str:
+    """A message on one line: its lines joined with '; '."""
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
 def run_app(app, argv: list[str] | None, prog_name: str) -> None:
-    """Run a typer app; an input error (BsiIcpError) prints one line and exits with its code (2)."""
+    """Run a typer app. An input error (BsiIcpError) and a command-line usage error (unknown
+    option, a value of the wrong type) print one line ``error: …`` and exit with code 2."""
     import typer
 
     from ..errors import BsiIcpError
 
+    command = _COMMANDS.get(id(app))
+    if command is None:   # building the click command costs 0.3 s; main() may run many times
+        command = _COMMANDS[id(app)] = typer.main.get_command(app)
     try:
-        app(args=argv, prog_name=prog_name)
+        code = command.main(args=argv, prog_name=prog_name, standalone_mode=False)
     except BsiIcpError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        typer.echo(f"error: {one_line(exc)}", err=True)
         sys.exit(exc.exit_code)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        sys.exit(130)
+    except typer.TyperException as exc:   # click's usage errors
+        message = one_line(exc.format_message()) if hasattr(exc, "format_message") else one_line(exc)
+        if message:   # no arguments: the help was printed
+            typer.echo(f"error: {message} (see {prog_name} --help)", err=True)
+        sys.exit(getattr(exc, "exit_code", 2))
+    sys.exit(code if isinstance(code, int) else 0)   # as click's standalone mode

@@ -21,7 +21,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 
 @app.command()
 def mean(file: Path = typer.Argument(..., help="rotations as CSV or JSON (see docs/rotations.md)"),
-         segments: int = typer.Option(8, "-n", "--segments", help="segments per discrete geodesic"),
+         segments: int = typer.Option(8, "-n", "--segments", min=1, max=1000, help="segments per discrete geodesic"),
          fmt: Optional[str] = typer.Option(None, "--format",
                                            help="quaternion | matrix | axis-angle (headerless CSV)"),
          solver: str = typer.Option("clarabel", help="step backend: clarabel, admm, cvxpy[:SOLVER]"),
@@ -45,8 +45,8 @@ def mean(file: Path = typer.Argument(..., help="rotations as CSV or JSON (see do
 
 @app.command()
 def grid(out: Path = typer.Option(Path("rotations_grid.png"), "-o", "--out", help="output image (PNG)"),
-         size: int = typer.Option(5, help="grid cells per side"),
-         segments: int = typer.Option(6, "-n", "--segments", help="segments per discrete geodesic"),
+         size: int = typer.Option(5, min=1, max=64, help="grid cells per side"),
+         segments: int = typer.Option(6, "-n", "--segments", min=1, max=1000, help="segments per discrete geodesic"),
          corners: Optional[Path] = typer.Option(None, help="file with 4 rotations: top-left, top-right, "
                                                 "bottom-left, bottom-right (default: built in)"),
          solver: str = typer.Option("clarabel", help="step backend")):
@@ -72,7 +72,7 @@ def grid(out: Path = typer.Option(Path("rotations_grid.png"), "-o", "--out", hel
 
 @app.command()
 def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="folder for the PNGs"),
-            seed: int = typer.Option(0), solver: str = typer.Option("clarabel")):
+            seed: int = typer.Option(0, min=0, max=2**32 - 1), solver: str = typer.Option("clarabel")):
     """Regenerate docs/img/rotations_*.png and print the tables of docs/rotations.md."""
     from ..report.rotation_figures import write_docs_figures
 

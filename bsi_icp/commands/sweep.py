@@ -46,6 +46,11 @@ def sweep_cmd(
                f"{c['error']} failed, {c['timeout']} timed out"
                + (f", {c['recovered']} recovered after an interruption" if c.get("recovered") else "")
                + f" -> {out / 'sweep.sqlite'}")
+    failed = c["error"] + c["timeout"]
+    if failed:
+        typer.echo(f"error: {failed} of {c['total']} runs failed ({c['error']} errors, {c['timeout']} timeouts); "
+                   f"see `bsi-icp results {out} --status error`", err=True)
+        raise typer.Exit(1)
 
 
 def results_cmd(
@@ -57,8 +62,12 @@ def results_cmd(
     """List the runs of a sweep; export them as CSV or Parquet (one column per parameter, metric, stage)."""
     from bsi_icp.atomic import output_file
     from bsi_icp.sweep import export
-    from bsi_icp.sweep.store import open_store
+    from bsi_icp.sweep.store import STATUSES, open_store
 
+    if status is not None and status not in STATUSES:
+        from bsi_icp.errors import ConfigError
+
+        raise ConfigError(f"--status {status!r}: choose one of {', '.join(STATUSES)}")
     for path, option in ((csv, "--csv"), (parquet, "--parquet")):
         if path is not None:
             output_file(path, option)

@@ -39,7 +39,7 @@ class RegistrationConfig(StrictModel):
     reject_distance: Optional[float] = Field(None, gt=0, description="drop pairs farther than this many median distances")
     reject_angle: Optional[float] = Field(None, gt=0, le=180, description="drop pairs whose normals differ more (degrees)")
     # --- bsi-ICP: k^(n) = 1 + nΔ up to k_max
-    k_max: float = Field(2.5, ge=1.0)
+    k_max: float = Field(2.5, gt=1.0, description="> 1: k = 1 is the alignment stage, a rigid map")
     delta: float = Field(0.1, gt=0)
     # --- baseline: λ_r^(n) = λ_r^max / δ^n down to λ_r^min
     lambda_r_max: float = Field(0.1, gt=0)
@@ -51,7 +51,7 @@ class RegistrationConfig(StrictModel):
     landmark_decay: float = Field(0.9, gt=0, le=1.0, description="weight factor per iteration")
     # --- solver
     solver: str = "active"
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**32 - 1)
 
     @model_validator(mode="after")
     def _check(self):

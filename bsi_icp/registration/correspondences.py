@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError, InputError, read_text
 from ..mesh.closest import SurfaceIndex, face_normals, vertex_normals
 from ..sv.step import Quadratic
 
@@ -53,7 +53,7 @@ def load_landmarks(path, n_source: int, T_V: np.ndarray) -> Landmarks:
     if not path.exists():
         raise InputError(f"{path}: landmark file not found")
     src, tv, pts = [], [], []
-    for no, line in enumerate(path.read_text().splitlines(), start=1):
+    for no, line in enumerate(read_text(path, "landmark file").splitlines(), start=1):
         text = line.split("#", 1)[0].strip()
         if not text:
             continue
