@@ -9,9 +9,9 @@ W at the repaired vertex it coincides with, else its own barycentric or MLS row)
 the cage map, so the deformed source has the file's vertices, in order, and its faces.
 Landmark and ground-truth indices are file indices.
 
-Unit free: the computation runs on x̂ = (x − c)/d with c the centre and d the diagonal of the
-bounding box of source and target together, so no tolerance depends on the coordinates' unit
-or offset; the outputs (deformed source, cages, alignment, correspondence points) are mapped
+Unit free: the computation runs on x̂ = (x − c)/d (rounded to multiples of 2⁻³⁰, see
+``_unit``) with c the centre and d the diagonal of the bounding box of source and target
+together, so no tolerance depends on the coordinates' unit or offset; the outputs (deformed source, cages, alignment, correspondence points) are mapped
 back by x = d x̂ + c, and the metrics are relative (distances over the target's diagonal).
 """
 
@@ -100,12 +100,24 @@ def _frame(*Vs: np.ndarray) -> tuple[np.ndarray, float]:
     return 0.5 * (lo + hi), d
 
 
+_GRID = 2.0 ** -30   # normalized coordinates are multiples of this (1e-9 of the diagonal)
+
+
+def _unit(X: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
+    """x̂ = (x − c)/d rounded to multiples of 2⁻³⁰. The same shape in other units then gives the
+    same x̂ bit for bit (the unit change itself rounds each coordinate, and the interior cage and
+    the active sets amplify such last-digit differences: human test pair gt 0.0068607 at scale 1
+    against 0.0068657 at 1e-3 without the rounding); 2⁻³⁰ of the diagonal is far below a scan's
+    precision."""
+    return np.round((np.asarray(X, dtype=float) - c) / d / _GRID) * _GRID
+
+
 def _normalized(S, c: np.ndarray, d: float):
     """A copy of the Surface ``S`` (and its file's vertices) in the frame x̂ = (x − c)/d."""
     from dataclasses import replace
 
     f = S.file
-    return replace(S, V=(S.V - c) / d, file=None if f is None else replace(f, V=(f.V - c) / d))
+    return replace(S, V=_unit(S.V, c, d), file=None if f is None else replace(f, V=_unit(f.V, c, d)))
 
 
 def _similarity_back(M: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
@@ -224,7 +236,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     if cfg.landmarks:   # the file's indices, of the source and target as stored
         lm = _file_landmarks(corr_mod.load_landmarks(cfg.landmarks, len(s_file.V), _file_of(T_in).V),
                              cfg.landmarks, S, s_file)
-        lm.target = (lm.target - c) / d
+        lm.target = _unit(lm.target, c, d)
     if cfg.cage_file:
         from ..mesh.io import load_tetmesh
 
@@ -237,7 +249,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
     t0 = time.perf_counter()
     if cfg.cage_file:   # in the source's frame: aligned like the source
-        CV, CT = _apply(al.matrix, (cage_file[0] - c) / d), cage_file[1]
+        CV, CT = _apply(al.matrix, _unit(cage_file[0], c, d)), cage_file[1]
         cage_kind = "file"
     else:
         CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
