@@ -38,7 +38,7 @@ def parse_yaml(path: str | Path, what: str = "config") -> tuple[Any, yaml.Node |
     try:
         text = read_text(path, what)   # a binary file is named, not a UnicodeDecodeError
     except InputError as e:
-        raise ConfigError(f"{e}; check the path") from None
+        raise ConfigError(str(e)) from None
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()

@@ -20,9 +20,13 @@ def run_app(app, argv: list[str] | None, prog_name: str) -> None:
 
     from ..errors import BsiIcpError
 
-    command = _COMMANDS.get(id(app))
-    if command is None:   # building the click command costs 0.3 s; main() may run many times
-        command = _COMMANDS[id(app)] = typer.main.get_command(app)
+    # building the click command costs 0.3 s and main() may run many times (tests, fuzzing); the
+    # key changes when a command or a group (the rotations stub or the real one) is swapped
+    key = (id(app), tuple(id(c.callback) for c in app.registered_commands),
+           tuple((g.name, id(g.typer_instance)) for g in app.registered_groups))
+    command = _COMMANDS.get(key)
+    if command is None:
+        command = _COMMANDS[key] = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name=prog_name, standalone_mode=False)
     except BsiIcpError as exc:

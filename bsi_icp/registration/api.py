@@ -249,7 +249,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
     t0 = time.perf_counter()
     if cfg.cage_file:   # in the source's frame: aligned like the source
-        CV, CT = _apply(al.matrix, _unit(cage_file[0], c, d)), cage_file[1]
+        CV, CT = _apply(al.matrix, (cage_file[0] - c) / d), cage_file[1]
         cage_kind = "file"
     else:
         CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
