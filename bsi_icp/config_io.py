@@ -39,7 +39,10 @@ def parse_yaml(path: str | Path, what: str = "config") -> tuple[Any, yaml.Node |
         text = read_text(path, what)   # a binary file is named, not a UnicodeDecodeError
     except InputError as e:
         raise ConfigError(str(e)) from None
-    loader = yaml.SafeLoader(text)
+    try:
+        loader = yaml.SafeLoader(text)   # its reader refuses control characters at once
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: invalid YAML: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     try:
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
@@ -47,6 +50,8 @@ def parse_yaml(path: str | Path, what: str = "config") -> tuple[Any, yaml.Node |
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark is not None else 1
         raise ConfigError(f"{path}:{line}: invalid YAML: {e.problem or e}") from None
+    except yaml.YAMLError as e:   # the reader's: a character YAML does not allow (control bytes)
+        raise ConfigError(f"{path}: invalid YAML: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     finally:
         loader.dispose()
     _no_duplicate_keys(path, node, ())

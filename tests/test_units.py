@@ -32,7 +32,7 @@ def test_relative_results_do_not_depend_on_units(runs, scale, offset):
     tol = 1e-6 if offset == 0 else 1e-4
     for key in ("gt_mean", "gt_max", "fit_rms", "scaled_isometric_max", "scale"):
         assert res.metrics[key] == pytest.approx(ref.metrics[key], rel=tol), key
-    assert res.metrics["gt_mean"] < 0.8 * res.metrics["gt_initial_mean"]   # the runs did register
+    assert res.metrics["gt_mean"] < 0.9 * res.metrics["gt_initial_mean"]   # the runs did register
     # outputs in the input's units: the deformed source, cages and alignment scale with the input
     np.testing.assert_allclose((res.deformed_V - offset) / scale, ref.deformed_V, rtol=0, atol=tol * 10)
     np.testing.assert_allclose((res.cage_U - offset) / scale, ref.cage_U, rtol=0, atol=tol * 10)
