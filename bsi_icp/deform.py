@@ -303,6 +303,8 @@ def deform(cfg: DeformConfig, base: Path | None = None, progress=None, solver=No
     summary["conformal_spread"] = float(np.percentile(per["conformal"], 95) - np.percentile(per["conformal"], 5)) \
         if not per["flipped"].any() else float("inf")
     summary["rounds"] = len(history)
+    last = history[-1] if history and cfg.energy != "eqc" else {}
+    summary["solver_certified"] = bool(last["certified"]) if "certified" in last else None
     summary["interrupted"] = bool(interrupted)
     summary["seconds"] = time.perf_counter() - t0
     if cfg.energy == "eqc":  # rounds = outer τ-iterations; k = the bound of the last accepted one
@@ -336,3 +338,41 @@ def write_outputs(out: Path, result: dict, cfg: DeformConfig) -> None:
     write_json(out / "metrics.json", result["metrics"])
     write_json(out / "history.json", result["history"])
     write_yaml(out / "config.yaml", cfg.model_dump(mode="json"))
+
+
+def bound_of(m: dict):
+    """The bound a deformation claims, from its metrics: scaled isometric for bsi (its s) and
+    bi (s = 1), conformal for bcd, injectivity for eqc (it minimizes the conformal bound, the
+    value reached is measured), none for the space without bounds."""
+    from .certificate import Bound
+
+    space = m["space"]
+    if space == "bsi":
+        return Bound("scaled_isometric", k=float(m["k"]), s=float(m["scale"]))
+    if space == "bi":
+        return Bound("scaled_isometric", k=float(m["k"]), s=1.0)
+    if space == "bcd":
+        return Bound("conformal", k=float(m["k"]))
+    if space == "eqc":
+        return Bound("injective")
+    return Bound("none")
+
+
+def certify_written(out: Path, result: dict):
+    """The certificate of the written map, recomputed from ``out/rest.vtu`` and
+    ``out/deformed.vtu`` for the bound the run claims; its measures are added to
+    ``out/metrics.json`` and to ``result['metrics']``."""
+    import json
+
+    from .certificate import certify_files
+
+    m = result["metrics"]
+    cert = certify_files(Path(out) / "rest.vtu", Path(out) / "deformed.vtu", bound_of(m),
+                         solver_certified=m.get("solver_certified"))
+    add = {"certified": bool(cert.certified), "certified_reason": cert.reason, "guarantee": cert.as_dict()}
+    m.update(add)
+    on_disk = json.loads((Path(out) / "metrics.json").read_text())
+    on_disk.update(add)
+    write_json(Path(out) / "metrics.json", on_disk)
+    return cert
+

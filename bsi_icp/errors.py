@@ -1,4 +1,5 @@
-"""Errors a user can cause. The CLI prints them as one line and exits with code 2."""
+"""Errors a user can cause. The CLI prints them as one line and exits with code 2 (an
+uncertified result, UncertifiedError, with code 3)."""
 
 
 class BsiIcpError(Exception):
@@ -29,3 +30,10 @@ class SolverError(BsiIcpError):
 
 class InfeasibleError(SolverError):
     """The requested bounds cannot be met from the current state."""
+
+
+class UncertifiedError(BsiIcpError):
+    """A run ended without a certified map: its outputs are written with ``certified: false``
+    and the command exits with code 3."""
+
+    exit_code = 3

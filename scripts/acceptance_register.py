@@ -22,11 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
-# human test pair: the register defaults (a watertight source: cage "auto" is the interior cage)
+# human test pair: the register defaults (a watertight source: cage "auto" is the solid cage)
 BODY = {"align": "similarity", "cage": "auto", "cage_tets": 3000, "iterations": 30, "rounds": 1, "k_max": 2.5,
         "delta": 0.1, "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
 # jump pairs (large articulation, landmarks): configs/register/body.yaml
-JUMP = {"align": "none", "cage": "interior", "cage_tets": 600, "iterations": 10, "rounds": 1, "k_max": 2.0,
+JUMP = {"align": "none", "cage": "solid", "cage_tets": 1200, "iterations": 10, "rounds": 1, "k_max": 2.0,
         "delta": 0.1, "hks_eigenpairs": 30, "lambda_smooth": 1e-4}
 # teeth: configs/register/anatomical.yaml
 TEETH = {"align": "similarity", "cage": "enclosing", "cage_tets": 6000, "iterations": 45, "rounds": 1, "k_max": 3.5,
@@ -97,18 +97,18 @@ def main():
             res.save(folder)
             row = {"case": name, "method": method, "seconds": time.perf_counter() - t0,
                    **{k: res.metrics.get(k) for k in ("gt_mean", "gt_initial_mean", "fit_rms", "scaled_isometric_max",
-                                                      "isometric_max", "flipped", "surface_flipped", "k_final",
+                                                      "isometric_max", "flipped", "surface_folds", "coverage", "self_intersections_new", "certified", "k_final",
                                                       "cage_tets", "iterations")},
                    "timings": res.timings, **check_written(folder)}
             rows.append(row)
             print(json.dumps(row), flush=True)
             (args.out / "acceptance.json").write_text(json.dumps(rows, indent=2))
-    print("\n| case | method | gt mean (initial) | fit RMS | max scaled dist (written) | flips (written) | surface flips | s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| case | method | gt mean (initial) | fit RMS | max scaled dist (written) | flips (written) | surface folds | coverage | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         gt = f"{r['gt_mean']:.4f} ({r['gt_initial_mean']:.4f})" if r["gt_mean"] is not None else "-"
         print(f"| {r['case']} | {r['method']} | {gt} | {r['fit_rms']:.4f} | {r['written_max_scaled']:.4f} | "
-              f"{r['written_flips']} | {r['surface_flipped']} | {r['seconds']:.0f} |")
+              f"{r['written_flips']} | {r['surface_folds']} | {r['coverage']} | {r['seconds']:.0f} |")
     return 0
 
 

@@ -29,7 +29,7 @@ def run_ours(src, tgt, overrides: dict):
     wall = time.perf_counter() - t0
     m = res.metrics
     return {"wall": wall, "gt_mean": m["gt_mean"], "fit_rms": m["fit_rms"], "result": res,
-            "max_dist": m["scaled_isometric_max"], "flips": m["flipped"], "surface_flips": m["surface_flipped"],
+            "max_dist": m["scaled_isometric_max"], "flips": m["flipped"], "surface_folds": m["surface_folds"], "coverage": m["coverage"],
             "stages": {k: res.timings.get(k, 0.0) for k in ("align", "cage", "hks", "matching", "solve", "total")},
             "k": m.get("k_final"), "cert": m.get("certificate", {})}
 
@@ -41,6 +41,7 @@ def run_amberg(src, tgt):
     except ImportError as exc:
         return {"skipped": f"trimesh not installed ({exc})"}
     from bsi_icp import metrics
+    from bsi_icp.mesh import folds
 
     S = trimesh.load(src, process=False)
     T = trimesh.load(tgt, process=False)
@@ -51,7 +52,8 @@ def run_amberg(src, tgt):
     tri = metrics.triangle_distortion(np.asarray(S.vertices), D, np.asarray(S.faces))
     gt = metrics.ground_truth_error(D, np.asarray(T.vertices))
     return {"wall": wall, "gt_mean": gt["gt_mean"], "fit_rms": float("nan"),
-            "max_dist": float(np.max(tri["isometric"])), "flips": "-", "surface_flips": int(tri["flipped"].sum())}
+            "max_dist": float(np.max(tri["isometric"])), "flips": "-",
+            "surface_folds": folds.surface_folds(np.asarray(S.vertices), D, np.asarray(S.faces))}
 
 
 def main():
@@ -77,13 +79,13 @@ def main():
                                                                     "cage_file": str(Path(tmp) / "cage_source.vtu")})
     if not args.skip_peer:
         rows["trimesh nricp_amberg"] = run_amberg(src, tgt)
-    print(f"\n{'method':30s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'surf flips':>11s}")
+    print(f"\n{'method':30s}{'wall s':>9s}{'gt mean':>10s}{'fit rms':>10s}{'max dist':>10s}{'flips':>7s}{'folds':>11s}")
     for name, r in rows.items():
         if "skipped" in r:
             print(f"{name:30s}  skipped: {r['skipped']}")
             continue
         print(f"{name:30s}{r['wall']:9.1f}{r['gt_mean']:10.4f}{r['fit_rms']:10.4f}{r['max_dist']:10.3f}"
-              f"{str(r['flips']):>7s}{r['surface_flips']:11d}")
+              f"{str(r['flips']):>7s}{r['surface_folds']:11d}")
     ours = rows["bsi (default backend)"]
     print(f"\ncage of ours: {ours['result'].metrics.get('cage_kind')}, {ours['result'].metrics.get('cage_tets')} tets; "
           f"certificate: {ours['cert']}")

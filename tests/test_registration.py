@@ -67,14 +67,14 @@ def test_same_seed_same_output(pair, bsi_run, tmp_path):
 
 def test_baseline_runs_and_reports_same_metrics(pair):
     res = register(*pair, dict(FAST, method="baseline"), ground_truth="same-connectivity")
-    for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "flipped", "surface_flipped"):
+    for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "flipped", "surface_folds", "coverage", "surface_normals_reversed"):
         assert key in res.metrics
     assert res.metrics["gt_mean"] < res.metrics["gt_initial_mean"]
 
 
 def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
     """fTetWild (the interior cage) is not deterministic; a saved cage makes a run repeatable."""
-    cfg = dict(FAST, method="bsi", cage="interior", align="similarity", solver="active")
+    cfg = dict(FAST, method="bsi", cage="interior", align="similarity", solver="active", extrapolate=True)
     first = register(*pair, cfg)
     first.save(tmp_path / "a")
     again = [register(*pair, dict(cfg, cage_file=str(tmp_path / "a" / "cage_source.vtu"))) for _ in range(2)]
@@ -84,7 +84,8 @@ def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
     np.testing.assert_array_equal(again[0].cage_U, again[1].cage_U)
 
 
-def test_auto_cage_is_interior_for_a_watertight_source_and_enclosing_for_an_open_one(pair):
+def test_auto_cage_is_solid_for_a_watertight_source_and_enclosing_for_an_open_one(pair):
+    from bsi_icp.mesh.embedding import locate
     from bsi_icp.mesh.io import load_surface
     from bsi_icp.registration.api import _build_cage
     from bsi_icp.registration.config import RegistrationConfig
@@ -92,11 +93,8 @@ def test_auto_cage_is_interior_for_a_watertight_source_and_enclosing_for_an_open
     S = load_surface(pair[0])
     cfg = RegistrationConfig(cage="auto", cage_tets=300)
     CV, CT, kind = _build_cage(S.V, S.F, cfg)
-    assert kind == "interior" and len(CT) > 0
-    # an interior cage lies inside the surface up to fTetWild's envelope (an enclosing one grows
-    # the box by at least 2 × the margin, 0.04 of the diagonal)
-    diag = np.linalg.norm(np.ptp(S.V, axis=0))
-    assert np.all(np.ptp(CV, axis=0) <= np.ptp(S.V, axis=0) + 0.01 * diag)
+    assert kind == "solid" and len(CT) > 0
+    assert (locate(CV, CT, S.V)[0] >= 0).all()   # every vertex in a tet
     keep = S.V[S.F].mean(axis=1)[:, 2] < np.median(S.V[:, 2])  # drop the top half: open
     _, _, kind = _build_cage(S.V, S.F[keep], cfg)
     assert kind == "enclosing"

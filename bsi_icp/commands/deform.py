@@ -12,10 +12,12 @@ def deform_cmd(config: Path = typer.Argument(..., help="deformation config (YAML
            out: Path = typer.Option(Path("out/deform"), "-o", "--out", help="output folder"),
            solver: Optional[str] = typer.Option(None, help="backend: admm, clarabel, cvxpy[:SOLVER]"),
            quiet: bool = typer.Option(False, "-q", "--quiet")):
-    """Handle-based volumetric deformation of a tet mesh (paper Figures 1, 2)."""
+    """Handle-based volumetric deformation of a tet mesh (paper Figures 1, 2); prints what the
+    written files certify (exit code 3 when the claimed bound does not hold)."""
     from ..atomic import output_dir
     from ..config_io import load_config
-    from ..deform import DeformConfig, deform as run, write_outputs
+    from ..deform import DeformConfig, certify_written, deform as run, write_outputs
+    from ..errors import UncertifiedError
 
     cfg = load_config(config, DeformConfig, {"solver": solver})
     output_dir(out)
@@ -37,6 +39,11 @@ def deform_cmd(config: Path = typer.Argument(..., help="deformation config (YAML
     typer.echo(f"{cfg.energy}/{m['space']} k={cfg.k:g}: conformal max {m['conformal_max']:.4g}, "
                f"isometric max {m['isometric_max']:.4g}, sigma in [{m['sigma_min']:.4g}, {m['sigma_max']:.4g}], "
                f"flipped {m['flipped']}, {m['rounds']} rounds, {m['seconds']:.1f}s -> {out}")
+    cert = certify_written(out, result)   # recomputed from the files just written
+    typer.echo(cert.line())
+    if cert.bound != "none" and not cert.certified:
+        raise UncertifiedError(f"no certified map ({cert.reason}); the outputs in {out} are written with "
+                               f"certified: false")
     if m.get("interrupted"):
         what = "outer iterations" if cfg.energy == "eqc" else "rounds"
         typer.echo(f"interrupted: the outputs are the map after {m['rounds']} completed {what}", err=True)

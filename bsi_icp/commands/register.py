@@ -15,7 +15,7 @@ def register_cmd(
     method: Optional[str] = typer.Option(None, help="bsi (default) or baseline"),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML with RegistrationConfig fields"),
     align: Optional[str] = typer.Option(None, help="none | similarity | global"),
-    cage: Optional[str] = typer.Option(None, help="auto (default: interior if SOURCE is watertight) | enclosing | interior"),
+    cage: Optional[str] = typer.Option(None, help="auto (default: solid if SOURCE is watertight, else enclosing) | solid | enclosing | interior"),
     cage_tets: Optional[int] = typer.Option(None, help="target number of cage tets"),
     cage_file: Optional[Path] = typer.Option(None, "--cage-file",
                                              help="reuse a cage (tet mesh in the source's frame, e.g. an earlier run's cage_source.vtu)"),
@@ -27,10 +27,13 @@ def register_cmd(
     seed: Optional[int] = typer.Option(None, help="random seed"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
 ):
-    """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history."""
+    """Register SOURCE onto TARGET; writes the deformed source, the cage, metrics and history,
+    then prints what the written files certify (exit code 3 when no certified map was reached)."""
     from ..atomic import output_dir
     from ..config_io import load_config
+    from ..errors import UncertifiedError
     from ..registration.api import register
+    from ..registration.guarantee import certify_saved, enforced
     from ..registration.config import RegistrationConfig
 
     overrides = {"method": method, "align": align, "cage": cage, "cage_tets": cage_tets, "k_max": k_max,
@@ -46,8 +49,13 @@ def register_cmd(
     # Ctrl-C keeps the last completed ICP iteration: it is written, then the exit code is 130
     res = register(source, target, cfg, ground_truth=ground_truth, progress=not quiet, keep_on_interrupt=True)
     res.save(out)
+    cert = certify_saved(res, out)   # recomputed from the files just written
     typer.echo(res.summary())
     typer.echo(f"outputs in {out}")
+    typer.echo(cert.line())
+    if enforced(cert) and not cert.certified:
+        raise UncertifiedError(f"no certified map ({cert.reason}); the outputs in {out} are written with "
+                               f"certified: false")
     stopped = res.metrics.get("interrupted_at")
     if stopped is not None:
         typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "

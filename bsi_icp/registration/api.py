@@ -12,12 +12,14 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import metrics
 from ..errors import ConfigError, InputError, MeshError
 from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .estimation import estimation
+from .guarantee import bound_of, certify, surface_measures
 from .icp import run_icp
 from .result import RegistrationResult
 
@@ -52,27 +54,45 @@ def _surface(x, role: str):
 
 
 def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
-    """(CV, CT, kind) for ``cfg.cage``. "auto" takes the interior cage for a watertight source
-    (an articulated body: a cage filling the space between the legs keeps them together;
-    docs/registration.md, "Cage") and the enclosing one for an open surface."""
+    """(CV, CT, kind) for ``cfg.cage``. "auto" takes the solid cage for a watertight source
+    (an articulated body: grid cells inside the body or holding a vertex, so limbs move apart
+    and every vertex is in a tet) and the enclosing one for an open surface."""
     from ..mesh import cage as cage_mod
+    from ..mesh.solid_cage import solid_cage
 
     kind = cfg.cage
     if kind == "auto":
-        kind = "interior" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
-    if kind == "interior":
-        try:
+        kind = "solid" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
+    try:
+        if kind == "solid":
+            return (*solid_cage(SV, SF, target_tets=cfg.cage_tets), kind)
+        if kind == "interior":
             CV, CT = cage_mod.interior_cage(SV, SF, target_tets=cfg.cage_tets, method=cfg.cage_method or "tetwild")
             return CV, CT, kind
-        except MeshError as exc:
-            if cfg.cage != "auto":
-                raise
-            warnings.warn(f"interior cage failed ({exc}); using the enclosing cage")
-            kind = "enclosing"
-    if kind == "enclosing":
-        CV, CT = cage_mod.enclosing_cage(SV, SF, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed,
-                                         method=cfg.cage_method or "voxel")
-    return CV, CT, kind
+    except MeshError as exc:
+        if cfg.cage != "auto":
+            raise
+        warnings.warn(f"{kind} cage failed ({exc}); using the enclosing cage")
+    CV, CT = cage_mod.enclosing_cage(SV, SF, target_tets=cfg.cage_tets, margin=cfg.cage_margin, seed=cfg.seed,
+                                     method=cfg.cage_method or "voxel")
+    return CV, CT, "enclosing"
+
+
+def _embed(CV: np.ndarray, CT: np.ndarray, SV: np.ndarray, cfg: RegistrationConfig, kind: str):
+    """``W`` with ``W @ CV == SV``: barycentric rows; vertices outside the cage get moving
+    least squares rows only when ``cfg.extrapolate`` (no bound holds for them), else MeshError."""
+    from ..mesh import embedding
+
+    tet, bary = embedding.locate(CV, CT, SV)
+    out = int((tet < 0).sum())
+    if out and not cfg.extrapolate:
+        raise MeshError(f"{out} of {len(SV)} source vertices lie outside the {kind} cage, where no bound "
+                        f"holds; use cage: solid (the default for a watertight source) or enclosing, or "
+                        f"set extrapolate: true to embed them by moving least squares (reported as uncovered)")
+    if out:
+        return embedding.embed(CV, CT, SV)
+    rows = np.repeat(np.arange(len(SV)), 4)
+    return sp.csr_matrix((bary.ravel(), (rows, CT[tet].ravel())), shape=(len(SV), len(CV)))
 
 
 def _apply(M: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -125,7 +145,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     InputError, MeshError, ConfigError
         Bad inputs or configuration, with a one-line message naming the file or field.
     """
-    from ..mesh import embedding, hks as hks_mod
+    from ..mesh import hks as hks_mod
     from . import align as align_mod, correspondences as corr_mod
 
     cfg = _as_config(config)
@@ -154,7 +174,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     else:
         CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
     cage = TetMesh(CV, CT)
-    W = embedding.embed(cage.V, cage.T, SV)
+    W = _embed(cage.V, cage.T, SV, cfg, cage_kind)
     timings["cage"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -191,8 +211,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     vol_scale = metrics.volume_scale(1.0, float(np.sum(np.linalg.det(A) * cage.volumes)))
     per = metrics.tet_distortion(A, scale if scale is not None else vol_scale)
     summary = metrics.summarize(per, cage.volumes)
-    tri = metrics.triangle_distortion(SV, deformed, S.F)
-    summary["surface_flipped"] = int(tri["flipped"].sum())
+    cert = certify(cage.V, cage.T, state.U, bound_of(cfg, state), SV, deformed, S.F,
+                   require_coverage=not cfg.extrapolate, solver_certified=state.solver_certified)
+    summary.update(surface_measures(cert))
+    summary["solver_certified"] = state.solver_certified
     plain = corr_mod.CorrespondenceOptions(hks_weights=False, reject_distance=None, max_angle=None)
     final = corr_mod.correspondences(deformed, S.F, T.V, TF, scene, options=plain)
     summary["fit_rms"] = float(final.stats["rms_distance"]) / diag

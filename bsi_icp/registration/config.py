@@ -19,11 +19,14 @@ class RegistrationConfig(StrictModel):
     method: Literal["bsi", "baseline"] = "bsi"
     # --- pre-processing
     align: Literal["none", "similarity", "global"] = "similarity"
-    cage: Literal["auto", "enclosing", "interior"] = Field(
-        "auto", description="auto: interior for a watertight source (articulated bodies), else enclosing")
+    cage: Literal["auto", "solid", "enclosing", "interior"] = Field(
+        "auto", description="auto: solid for a watertight source (articulated bodies), else enclosing")
     cage_tets: int = Field(3000, ge=50, le=500_000)
     cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
                                      "the cage instead of building one; a run's cage_source.vtu can be reused")
+    extrapolate: bool = Field(False, description="embed source vertices outside the cage by moving least "
+                              "squares (no bound applies to them: reported as uncovered); otherwise every "
+                              "vertex must lie in the cage")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")

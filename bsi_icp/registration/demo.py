@@ -33,12 +33,12 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
         echo(res.summary())
         rows[method] = {k: res.metrics[k] for k in ("gt_mean", "gt_max", "fit_rms", "scaled_isometric_max",
                                                     "scaled_isometric_mean", "isometric_max", "flipped",
-                                                    "surface_flipped")}
+                                                    "surface_folds", "coverage")}
         rows[method]["seconds"] = res.timings["total"]
     write_json(out / "comparison.json", rows)
     echo("")
     echo(f"{'':24s}{'bsi-ICP':>14s}{'baseline':>14s}")
-    for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "isometric_max", "flipped", "surface_flipped", "seconds"):
+    for key in ("gt_mean", "fit_rms", "scaled_isometric_max", "isometric_max", "flipped", "surface_folds", "coverage", "seconds"):
         a, b = rows["bsi"][key], rows["baseline"][key]
         echo(f"{key:24s}{a:14.5g}{b:14.5g}")
     echo(f"results in {out}")

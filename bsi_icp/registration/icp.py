@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import metrics
+from ..mesh import folds
 from ..mesh.tetmesh import TetMesh
 from ..sv.algorithm import algorithm2
 from ..sv.step import Quadratic
@@ -39,6 +40,7 @@ class ICPState:
     last_match: object = None
     certificate: dict = field(default_factory=dict)
     interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
+    solver_certified: bool | None = None   # the last round's own certificate (None: not reported)
 
     @property
     def stage(self) -> Stage:
@@ -97,9 +99,12 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     fit_value = fit.value(new.U.ravel())
     entry = _iteration_entry(n, est, new, cage, fit_value, stats, t2 - t0, res)
     if surface_faces is not None and rest_surface is not None:
-        entry["surface_flipped"] = int(metrics.triangle_flips(rest_surface, W @ new.U, surface_faces).sum())
+        deformed = W @ new.U
+        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
+        entry["surface_folds"] = folds.surface_folds(rest_surface, deformed, surface_faces)
     state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
     state.certificate, state.last_match = certificate, raw
+    state.solver_certified = entry.get("certified")
     state.timings["matching"] += t1 - t0
     state.timings["solve"] += t2 - t1
     state.history.append(entry)
@@ -119,6 +124,9 @@ def _iteration_entry(n, est: Estimation, state: ICPState, cage, fit_value, stats
          "seconds": float(seconds), "rounds": len(res.history)}
     e.update(est.entry(state.stage, state.scale))
     e.update({k: v for k, v in stats.items() if isinstance(v, (int, float))})
-    if res.history and "certified" in res.history[-1]:
-        e["certified"] = bool(res.history[-1]["certified"])
+    certified = getattr(res, "certified", None)   # the typed step result's flag, where it has one
+    if certified is None and res.history and "certified" in res.history[-1]:
+        certified = res.history[-1]["certified"]
+    if certified is not None:
+        e["certified"] = bool(certified)
     return e

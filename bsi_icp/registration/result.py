@@ -42,13 +42,23 @@ class RegistrationResult:
     target_path: Path | None = None
 
     def summary(self) -> str:
-        """One line: fit, distortion, flips, ground-truth error when known, total time."""
+        """One line: fit, distortion, flipped tets, surface folds, coverage, ground-truth error when
+        known, total time."""
         m = self.metrics
         s = (f"{self.method}: fit RMS {m['fit_rms']:.4g} of diagonal, scaled isometric max {m['scaled_isometric_max']:.4g} "
-             f"(mean {m['scaled_isometric_mean']:.4g}), flipped tets {m['flipped']}, surface flips {m['surface_flipped']}")
+             f"(mean {m['scaled_isometric_mean']:.4g}), flipped tets {m['flipped']}, surface folds {m['surface_folds']}, coverage {m['coverage']:.4g}")
         if "gt_mean" in m:
             s += f", ground-truth error mean {m['gt_mean']:.4g} (initial {m['gt_initial_mean']:.4g})"
         return s + f", {self.timings['total']:.1f}s"
+
+    @property
+    def deformed_filename(self) -> str:
+        """``<source stem>_deformed<source suffix>`` (PLY for point and volume formats)."""
+        suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
+        if suffix in (".xyz", ".vtu", ".vtk"):
+            suffix = ".ply"
+        stem = self.source_path.stem if self.source_path is not None else "source"
+        return f"{stem}_deformed{suffix}"
 
     def save(self, out: str | Path) -> Path:
         """Write deformed source (input format; with ``per_vertex`` also ``*_deformed_maps.ply``
@@ -58,11 +68,8 @@ class RegistrationResult:
         from ..mesh.io import save_surface, save_tetmesh
 
         out = output_dir(out)
-        suffix = self.source_path.suffix.lower() if self.source_path is not None else ".ply"
-        if suffix in (".xyz", ".vtu", ".vtk"):
-            suffix = ".ply"
         stem = self.source_path.stem if self.source_path is not None else "source"
-        deformed_name = f"{stem}_deformed{suffix}"
+        deformed_name = self.deformed_filename
         save_surface(out / deformed_name, self.deformed_V, self.source_F)
         maps = None
         if self.per_vertex:  # the deformed source with its per-vertex maps (ParaView, MeshLab)

@@ -81,7 +81,7 @@ def overview(data: SweepData) -> Section:
                            f"failed, {by['timeout']} timed out) over {len(data.pairs)} pairs and "
                            f"{len(data.methods)} methods; software version {', '.join(versions) or '?'}."))
     header = ["method", "kind", "element", "ok", "failed", "median fit_rms", "median isometric_mean",
-              "median isometric_max", "runs with flips", "median gt_mean", "median total s"]
+              "median isometric_max", "runs with flips", "uncertified runs", "median gt_mean", "median total s"]
     rows = []
     for m in data.methods:
         sub = [r for r in data.rows if r["method"] == m]
@@ -92,6 +92,7 @@ def overview(data: SweepData) -> Section:
                      _median(r["metrics"].get("isometric_mean") for r in ok),
                      _median(r["metrics"].get("isometric_max") for r in ok),
                      sum(1 for r in ok if (r["metrics"].get("flipped") or 0) > 0),
+                     sum(1 for r in ok if r["metrics"].get("certified") is False),
                      _median(r["metrics"].get("gt_mean") for r in ok),
                      _median(r["timings"].get("total") for r in ok)])
     sec.blocks.append(Table(header, rows))
@@ -127,6 +128,9 @@ def runs_table(data: SweepData) -> Section:
              if varying[r["method"]] else "as in overview", r["status"], r["element"] or ""]
             + [r["metrics"].get(k) for k in keys] + [r["timings"].get("total"), r["output_dir"] or ""]
             for r in data.rows]
+    for row, r in zip(rows, data.rows):   # a run whose certificate failed is marked where it is listed
+        if r["metrics"].get("certified") is False:
+            row[3] = f"{r['status']}, NOT CERTIFIED"
     sec = Section("All runs")
     sec.blocks.append(Text("Click a column header to sort. Distortions of flipped elements are infinite; "
                            "ground-truth errors (gt_*) are given where source and target share connectivity. "

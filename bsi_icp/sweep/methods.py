@@ -182,8 +182,14 @@ def _registration(method: str, source, target, params, ground_truth, landmarks, 
     res = register(str(source), str(target), cfg, ground_truth=ground_truth, seed=seed, progress=False)
     suffix = Path(source).suffix.lower()
 
+    metrics = dict(res.metrics)
+
     def save(out: Path) -> Optional[str]:
+        from bsi_icp.registration.guarantee import certify_saved, surface_measures
+
         res.save(out)
+        # the stored certificate is the one recomputed from the files just written
+        metrics.update(surface_measures(certify_saved(res, out)))
         # the deformed source lives in the target's frame: reports need the similarity
         # x -> sRx + t that took the source there, to measure distortion against the aligned rest
         np.savetxt(Path(out) / ALIGNMENT_FILE, np.asarray(res.alignment, dtype=float))
@@ -192,7 +198,7 @@ def _registration(method: str, source, target, params, ground_truth, landmarks, 
         return meshes[0][1] if meshes else None
 
     per = {k: np.asarray(v) for k, v in (getattr(res, "per_tet", None) or {}).items()}
-    return MethodOutput(dict(res.metrics), dict(res.timings), "tet", per, save, list(getattr(res, "history", [])))
+    return MethodOutput(metrics, dict(res.timings), "tet", per, save, list(getattr(res, "history", [])))
 
 
 def run_bsi(source, target, params, ground_truth=None, landmarks=None, seed=0) -> MethodOutput:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from bsi_icp import metrics as M
+from bsi_icp.mesh import folds, intersections
 from bsi_icp.errors import MeshError
 
 
@@ -78,14 +79,19 @@ def surface_scores(S: np.ndarray, F: np.ndarray, D: np.ndarray, T: np.ndarray, G
     """Metrics dict (flat floats/ints) and per-triangle arrays for a deformed surface ``D``.
 
     Keys follow the registration result: isometric_mean/max, scaled_isometric_mean/max,
-    conformal_mean/max, flipped (= surface_flipped, triangles), fit_rms, scale, gt_* when
+    conformal_mean/max, flipped (= surface_normals_reversed, triangles), surface_folds,
+    self_intersections_new, fit_rms, scale, gt_* when
     ``ground_truth`` (requires ``T`` to share ``S``'s vertex order).
     """
     a0, a1 = M.triangle_areas(S, F), M.triangle_areas(D, F)
     scale = float(np.sqrt(max(a1.sum(), 1e-300) / a0.sum()))
     per = M.triangle_distortion(S, D, F, scale=scale)
     out = M.summarize(per, a0 / a0.sum())
-    out["surface_flipped"] = out["flipped"]
+    # the triangles' flips are normal reversals (rotation); folds and self-intersections are
+    # the surface measures every method gets (certificate module docstring)
+    out["surface_normals_reversed"] = out["flipped"]
+    out["surface_folds"] = folds.surface_folds(S, D, F)
+    out["self_intersections_new"] = intersections.self_intersections_new(S, D, F)
     out["scale"] = scale
     out["fit_rms"] = fit_rms(D, F, T, G)
     if ground_truth:

@@ -3,7 +3,7 @@
 # automatically found landmarks. bsi-ICP and the baseline against the surface peers
 # (trimesh nricp_amberg, pycpd deformable; `pip install 'bsi-icp[peers]'`).
 #
-# This is the LIGHT, CI-size setting (a ~600-tet interior cage, 10 ICP iterations, 1
+# This is the LIGHT, CI-size setting (a ~1200-tet solid cage, 10 ICP iterations, 1
 # Algorithm-2 round, 30 HKS eigenpairs; bsi and the baseline share cage, iterations and
 # smoothness weight). For paper-size runs raise cage_tets (4000), iterations (30), rounds
 # (2), hks_eigenpairs (100), and add `- name: nricp_sumner` to the peers.
@@ -24,8 +24,8 @@ methods:
   - name: bsi
     params:
       align: none                        # the scans share one frame already
-      cage: interior                     # articulation: a cage inside the body
-      cage_tets: 600
+      cage: solid                        # articulation: grid cells inside the body, every vertex in a tet
+      cage_tets: 1200
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30
@@ -35,8 +35,8 @@ methods:
   - name: baseline
     params:
       align: none
-      cage: interior
-      cage_tets: 600
+      cage: solid
+      cage_tets: 1200
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30

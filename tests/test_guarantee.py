@@ -1,0 +1,205 @@
+"""The guarantee on the default path (`active`, then `register` through the CLI), recomputed
+here from the written files: every tet injective, max(σ1/s, s/σ3) ≤ k and binding, every
+source vertex in a certified tet, no fold; a forced uncertified round exits 3."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import meshio
+import numpy as np
+import pytest
+
+from bsi_icp.cli import main
+from bsi_icp.mesh import folds, intersections
+from bsi_icp.mesh.io import load_surface, save_surface
+from bsi_icp.mesh.shapes import blob, demo_pair, icosphere
+from bsi_icp.mesh.solid_cage import solid_cage
+
+
+def run_cli(args, capsys=None):
+    with pytest.raises(SystemExit) as exc:
+        main(list(map(str, args)))
+    return exc.value.code
+
+
+def jacobians(V0, V1, T):
+    """A_j = E_j D_j⁻¹ from the edge matrices, straight from the definition."""
+    D = np.transpose(V0[T[:, 1:]] - V0[T[:, :1]], (0, 2, 1))
+    E = np.transpose(V1[T[:, 1:]] - V1[T[:, :1]], (0, 2, 1))
+    return E @ np.linalg.inv(D)
+
+
+def barycentric_in(CV, CT, P):
+    """For each point the tet containing it (−1: none) and its barycentrics, by brute force."""
+    X = CV[CT]
+    D = np.transpose(X[:, 1:] - X[:, :1], (0, 2, 1))
+    lam = np.einsum("mab,pmb->pma", np.linalg.inv(D), P[:, None, :] - X[None, :, 0])
+    lam = np.concatenate([1 - lam.sum(2, keepdims=True), lam], axis=2)
+    best = np.argmax(lam.min(2), axis=1)
+    ok = lam.min(2)[np.arange(len(P)), best] >= -1e-9
+    return np.where(ok, best, -1), lam[np.arange(len(P)), best]
+
+
+# ------------------------------------------------------------------ measures
+def test_rotation_folds_nothing_and_reverses_normals():
+    V, F = icosphere(2)
+    R = np.diag([1.0, -1.0, -1.0])  # 180° about x
+    assert folds.surface_folds(V, V @ R.T, F) == 0
+    from bsi_icp.metrics import triangle_flips
+    assert triangle_flips(V, V @ R.T, F).sum() > len(F) // 3
+
+
+def test_a_vertex_dragged_past_its_ring_folds_and_a_dimple_does_not():
+    V, F = icosphere(3)
+    i = int(np.argmax(V[:, 2]))
+    j = int(F[(F == i).any(1)][0][F[(F == i).any(1)][0] != i][0])   # a neighbour of i
+    dimple = V.copy()
+    dimple[i] *= 0.9   # a dent: its triangles turn together with their neighbours
+    assert folds.surface_folds(V, dimple, F) == 0
+    drag = V.copy()
+    drag[i] = V[i] + 2.5 * (V[j] - V[i])   # past the neighbour: the fan overlaps itself
+    mask = folds.new_folds(V, drag, F)
+    fan = (F == i).any(1)
+    assert mask.sum() > 0 and fan[mask].all()
+    assert folds.surface_folds(V, V, F) == 0
+
+
+def test_new_self_intersections():
+    V, F = icosphere(2)
+    assert intersections.self_intersections_new(V, V, F) == 0
+    W = V.copy()
+    W[int(np.argmax(V[:, 2]))] = [0, 0, -1.3]   # through the other side
+    assert intersections.self_intersections_new(V, W, F) > 0
+    assert intersections.self_intersections_new(W, W, F) == 0
+
+
+def test_solid_cage_contains_every_vertex_and_is_positive():
+    V, F = blob(3)
+    CV, CT = solid_cage(V, F, target_tets=600)
+    assert 400 <= len(CT) <= 800
+    tet, _ = barycentric_in(CV, CT, V)
+    assert (tet >= 0).all()
+    assert np.all(np.linalg.det(np.transpose(CV[CT[:, 1:]] - CV[CT[:, :1]], (0, 2, 1))) > 0)
+
+
+# ------------------------------------------------------------------ active (deform)
+BAR = """\
+mesh: {generator: bar, cells: [10, 2, 2]}
+handles:
+  - select: {x_max: 1}
+    fixed: true
+  - select: {x_min: 9}
+    rotate:
+      - {axis: [1, 0, 0], degrees: 70}
+    translate: [-2, 0, 2]
+energy: arap
+space: bsi
+k: 1.4142135623730951
+max_rounds: 4
+eps: 1.0e-3
+"""
+
+
+def test_active_bsi_bound_holds_and_binds(tmp_path, capsys):
+    (tmp_path / "cfg.yaml").write_text(textwrap.dedent(BAR))
+    assert run_cli(["deform", tmp_path / "cfg.yaml", "-o", tmp_path / "out", "-q"]) in (0, None)
+    out = tmp_path / "out"
+    assert "certified: 0 flipped tets, scaled distortion" in capsys.readouterr().out
+    rest, dfm = meshio.read(out / "rest.vtu"), meshio.read(out / "deformed.vtu")
+    A = jacobians(rest.points, dfm.points, rest.cells_dict["tetra"])
+    sig = np.linalg.svd(A, compute_uv=False)
+    m = json.loads((out / "metrics.json").read_text())
+    s, k = m["scale"], np.sqrt(2)
+    assert m["solver"] == "active" and m["certified"] is True
+    assert np.all(np.linalg.det(A) > 0)
+    dist = np.maximum(sig[:, 0] / s, s / sig[:, 2])
+    assert dist.max() <= k * (1 + 1e-6)
+    assert dist.max() >= k - 1e-3   # the bound binds
+
+
+# ------------------------------------------------------------------ register (CLI)
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pair")
+    SV, F, TV, TF = demo_pair(0, subdivisions=3)
+    save_surface(d / "src.ply", SV, F)
+    save_surface(d / "tgt.ply", TV, TF)
+    return d
+
+
+ARGS = ["--cage-tets", "300", "--iterations", "4", "--ground-truth", "same-connectivity", "-q"]
+
+
+@pytest.fixture(scope="module")
+def registered(pair):
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = run_cli(["register", pair / "src.ply", pair / "tgt.ply", "-o", pair / "out", *ARGS])
+    assert code in (0, None)
+    return pair / "out", buf.getvalue()
+
+
+def test_register_certificate_recomputed_from_files(registered, pair):
+    out, _ = registered
+    m = json.loads((out / "metrics.json").read_text())
+    rest, dfm = meshio.read(out / "cage_rest.vtu"), meshio.read(out / "cage_deformed.vtu")
+    T = rest.cells_dict["tetra"]
+    A = jacobians(rest.points, dfm.points, T)
+    sig = np.linalg.svd(A, compute_uv=False)
+    s, k = m["scale"], m["k_final"]
+    dist = np.maximum(sig[:, 0] / s, s / sig[:, 2])
+    assert np.all(np.linalg.det(A) > 0)
+    assert dist.max() <= k * (1 + 1e-6)
+    assert dist.max() >= k - 1e-3            # binds at the last iteration's k
+    # coverage: every source vertex in a tet of the source-frame cage, deformed as that tet maps it
+    S = load_surface(pair / "src.ply")
+    D = load_surface(out / "src_deformed.ply")
+    src_cage = meshio.read(out / "cage_source.vtu")
+    tet, lam = barycentric_in(src_cage.points, T, S.V)
+    assert (tet >= 0).all()
+    img = np.einsum("pk,pkd->pd", lam, dfm.points[T[tet]])
+    assert np.abs(img - D.V).max() <= 1e-6 * np.linalg.norm(np.ptp(D.V, 0))
+    assert folds.surface_folds(S.V, D.V, S.F) == 0
+    assert m["certified"] is True and m["coverage"] == 1.0 and m["surface_folds"] == 0
+    assert m["self_intersections_new"] == intersections.self_intersections_new(S.V, D.V, S.F)
+
+
+def test_register_prints_the_certificate(registered):
+    cert = [ln for ln in registered[1].splitlines() if ln.startswith("certified:")]
+    assert len(cert) == 1 and "0 flipped tets" in cert[0] and "coverage 100 %" in cert[0] and "0 folds" in cert[0]
+
+
+def test_forced_uncertified_round_exits_3(pair, monkeypatch, capsys):
+    from bsi_icp.sv.solvers.active import ActiveSetSolver
+
+    real = ActiveSetSolver.solve
+
+    def uncertified(self, problem, warm=None):
+        res = real(self, problem, warm)
+        res.info["certified"] = False
+        if hasattr(res, "certified"):
+            res.certified = False
+        return res
+
+    monkeypatch.setattr(ActiveSetSolver, "solve", uncertified)
+    out = pair / "bad"
+    code = run_cli(["register", pair / "src.ply", pair / "tgt.ply", "-o", out, *ARGS])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3
+    assert len(err) == 1 and err[0].startswith("error: no certified map") and "certified: false" in err[0]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["certified"] is False and "solver did not certify" in m["certified_reason"]
+    assert (out / "src_deformed.ply").exists()
+
+
+def test_outside_vertices_need_extrapolate(pair, capsys):
+    (pair / "interior.yaml").write_text("cage: interior\ncage_method: voxel\ncage_tets: 300\niterations: 4\n")
+    code = run_cli(["register", pair / "src.ply", pair / "tgt.ply", "-o", pair / "int", "--config",
+                    pair / "interior.yaml", "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "extrapolate" in err[0]
