@@ -175,18 +175,18 @@ def test_register_prints_the_certificate(registered):
 
 
 def test_forced_uncertified_round_exits_3(pair, monkeypatch, capsys):
-    from bsi_icp.sv.solvers.active import ActiveSetSolver
+    import dataclasses
 
-    real = ActiveSetSolver.solve
+    import bsi_icp.registration.icp as icp
 
-    def uncertified(self, problem, warm=None):
-        res = real(self, problem, warm)
-        res.info["certified"] = False
-        if hasattr(res, "certified"):
-            res.certified = False
+    real = icp.algorithm2
+
+    def uncertified(*a, **k):   # every round's certificate fails (after the exact re-solve)
+        res = real(*a, **k)
+        res.certificate = dataclasses.replace(res.certificate, upper=1.0)
         return res
 
-    monkeypatch.setattr(ActiveSetSolver, "solve", uncertified)
+    monkeypatch.setattr(icp, "algorithm2", uncertified)
     out = pair / "bad"
     code = run_cli(["register", pair / "src.ply", pair / "tgt.ply", "-o", out, *ARGS])
     err = capsys.readouterr().err.strip().splitlines()
