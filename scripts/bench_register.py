@@ -63,7 +63,7 @@ def run_ours(src, tgt, cfg: dict, gt, repeats: int):
     m = res.metrics
     return {"wall": wall, "walls": walls, "gt_mean": m.get("gt_mean", float("nan")), "fit_rms": m["fit_rms"],
             "result": res, "max_dist": m["scaled_isometric_max"], "flips": m["flipped"],
-            "surface_flips": m["surface_flipped"], "stages": {k: res.timings.get(k, 0.0) for k in STAGES},
+            "surface_folds": m["surface_folds"], "coverage": m["coverage"], "stages": {k: res.timings.get(k, 0.0) for k in STAGES},
             "iterations": m["iterations"], "k": m.get("k_final")}
 
 
@@ -74,6 +74,7 @@ def run_amberg(src, tgt, landmarks, gt, align_matrix=None):
     except ImportError as exc:
         return {"skipped": f"trimesh not installed ({exc})"}
     from bsi_icp import metrics
+    from bsi_icp.mesh import folds
 
     S = trimesh.load(src, process=False)
     T = trimesh.load(tgt, process=False)
@@ -89,7 +90,7 @@ def run_amberg(src, tgt, landmarks, gt, align_matrix=None):
     tri = metrics.triangle_distortion(np.asarray(S.vertices), D, np.asarray(S.faces))
     gt_mean = metrics.ground_truth_error(D, np.asarray(T.vertices))["gt_mean"] if gt else float("nan")
     return {"wall": wall, "gt_mean": gt_mean, "fit_rms": float("nan"), "max_dist": float(np.max(tri["isometric"])),
-            "flips": "-", "surface_flips": int(tri["flipped"].sum())}
+            "flips": "-", "surface_folds": folds.surface_folds(np.asarray(S.vertices), D, np.asarray(S.faces))}
 
 
 def main():
@@ -123,13 +124,13 @@ def main():
             rows[(name, "nricp_amberg")] = run_amberg(src, tgt, lm, gt, al)
         print(f"{name}: done", flush=True)
     print(f"\n{'pair':10s}{'method':22s}{'wall s':>8s}{'gt mean':>9s}{'fit rms':>9s}{'max dist':>9s}"
-          f"{'flips':>6s}{'surf':>6s}{'iters':>6s}")
+          f"{'flips':>6s}{'folds':>6s}{'iters':>6s}")
     for (pair, method), r in rows.items():
         if "skipped" in r:
             print(f"{pair:10s}{method:22s}  skipped: {r['skipped']}")
             continue
         print(f"{pair:10s}{method:22s}{r['wall']:8.2f}{r['gt_mean']:9.4f}{r['fit_rms']:9.4f}{r['max_dist']:9.3f}"
-              f"{str(r['flips']):>6s}{r['surface_flips']:6d}{str(r.get('iterations', '-')):>6s}")
+              f"{str(r['flips']):>6s}{r['surface_folds']:6d}{str(r.get('iterations', '-')):>6s}")
     print(f"\n{'pair':10s}" + "".join(f"{k:>9s}" for k in STAGES) + f"{'amberg':>9s}{'ratio':>8s}   (s; ours: median of "
           f"{args.repeats}, its stages)")
     for (pair, method), r in rows.items():
