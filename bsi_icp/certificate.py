@@ -91,7 +91,7 @@ def tet_check(CV: np.ndarray, CT: np.ndarray, U: np.ndarray, bound: Bound, tol: 
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per tet ``(m,)``: certified mask, distortion of the bound's kind (inf where flipped),
     flipped mask. Jacobians A_j = E_j(U) E_j(CV)⁻¹ with E the edge matrices."""
-    from .sv.tetmesh import edge_matrices
+    from .sv.jacobians import edge_matrices
 
     E0 = edge_matrices(np.asarray(CV, float), CT)
     A = edge_matrices(np.asarray(U, float), CT) @ np.linalg.inv(E0)

@@ -26,7 +26,7 @@ LAYERS = (  # top to bottom
     ("sweep/report", ("bsi_icp.sweep", "bsi_icp.report")),
     ("registration/deform/rotations", ("bsi_icp.registration", "bsi_icp.deform", "bsi_icp.rotations",
                                        "bsi_icp.rotation_files")),
-    ("mesh/metrics", ("bsi_icp.mesh", "bsi_icp.metrics", "bsi_icp.viz")),
+    ("mesh/metrics", ("bsi_icp.mesh", "bsi_icp.metrics", "bsi_icp.certificate", "bsi_icp.viz")),
     ("sv algorithms", ("bsi_icp.sv.algorithm",)),
     ("sv backends", ("bsi_icp.sv.solvers",)),
     ("sv", ("bsi_icp.sv",)),
