@@ -6,11 +6,13 @@ Layers, top to bottom (a module's layer is the longest entry that names it or a 
     cli/commands → sweep/report → registration/deform/rotations → mesh/metrics → sv algorithms → sv backends → sv → errors
 
 Algorithms 1 and 2 (``sv.algorithm``) drive the backends, and re-solve an uncertified round
-with an exact one, so they sit above them. ``bsi_icp`` itself (the package ``__init__``) is the top: its ``register`` attribute imports the
-registration stack, and ``warmup`` (the set-up's kernel compilation) runs all of it. ``viz`` (plain arrays to pictures) sits with mesh; ``atomic`` (file writes),
-``config_io`` (YAML with line numbers), ``version`` and ``jit_cache`` (numba's cache state) import only ``errors`` and sit with it,
-so that every layer can use them. Importing ``a.b.c`` runs ``a/__init__`` and ``a/b/__init__``;
-those implicit imports are not edges here.
+with an exact one, so they sit above them. ``bsi_icp`` itself (the package ``__init__``) is the
+top: its ``register`` attribute imports the registration stack, and ``warmup`` (the set-up's
+kernel compilation) runs all of it. ``viz`` (plain arrays to pictures) and ``certificate`` (the
+guarantee recomputed from written files) sit with mesh; ``atomic`` (file writes), ``config_io``
+(YAML with line numbers), ``version`` and ``jit_cache`` (numba's cache state) import only
+``errors`` and sit with it, so that every layer can use them. Importing ``a.b.c`` runs
+``a/__init__`` and ``a/b/__init__``; those implicit imports are not edges here.
 """
 
 from __future__ import annotations
