@@ -20,7 +20,7 @@ def run_app(app, argv: list[str] | None, prog_name: str) -> None:
 
     from ..errors import BsiIcpError
 
-    # building the click command costs 0.3 s and main() may run many times (tests, fuzzing); the
+    # building the click command is not free and main() may run many times (tests, fuzzing); the
     # key changes when a command or a group (the rotations stub or the real one) is swapped
     key = (id(app), tuple(id(c.callback) for c in app.registered_commands),
            tuple((g.name, id(g.typer_instance)) for g in app.registered_groups))

@@ -125,10 +125,9 @@ _GRID = 2.0 ** -30   # normalized coordinates are multiples of this (1e-9 of the
 
 def _unit(X: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
     """x̂ = (x − c)/d rounded to multiples of 2⁻³⁰. The same shape in other units then gives the
-    same x̂ bit for bit (the unit change itself rounds each coordinate, and the interior cage and
-    the active sets amplify such last-digit differences: human test pair gt 0.0068607 at scale 1
-    against 0.0068657 at 1e-3 without the rounding); 2⁻³⁰ of the diagonal is far below a scan's
-    precision."""
+    same x̂ bit for bit (the unit change itself rounds each coordinate, and the cage and the
+    active sets amplify such last-digit differences into visibly different results;
+    tests/test_units.py); 2⁻³⁰ of the diagonal is far below a scan's precision."""
     return np.round((np.asarray(X, dtype=float) - c) / d / _GRID) * _GRID
 
 
