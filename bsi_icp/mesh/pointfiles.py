@@ -38,6 +38,15 @@ def _text(path: Path, kind: str) -> str:
         raise InputError(f"{path}: not a text file; a {kind} file is text") from None
 
 
+def data_lines(path, text: str):
+    """``(line number, "path:line", fields)`` of each line of ``text`` with data: ``#`` starts a
+    comment, fields are separated by spaces or commas, blank lines are skipped."""
+    for no, raw in enumerate(text.splitlines(), start=1):
+        data = raw.split("#", 1)[0].strip()
+        if data:
+            yield no, f"{path}:{no}", data.replace(",", " ").split()
+
+
 def _number(s: str) -> float | None:
     try:
         return float(s)
@@ -169,12 +178,7 @@ def read_landmark_points(path, inverse: bool, surface=None, other=None) -> Landm
 
     src_role, tgt_role = ("target", "source") if inverse else ("source", "target")
     out = {"line": [], "points": [], "vertex": [], "reference": [], "reference_vertex": []}
-    for no, raw in enumerate(_text(path, "landmark").splitlines(), start=1):
-        text = raw.split("#", 1)[0].strip()
-        if not text:
-            continue
-        tok = text.replace(",", " ").split()
-        where = f"{path}:{no}"
+    for no, where, tok in data_lines(path, _text(path, "landmark")):
         ref, ref_v = np.full(3, np.nan), -1
         if len(tok) == 1:
             v, p = vertex(tok[0], "in", where, src_role)

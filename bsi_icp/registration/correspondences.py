@@ -29,6 +29,7 @@ import scipy.sparse as sp
 
 from ..errors import ConfigError, InputError, read_text
 from ..mesh.closest import SurfaceIndex, face_normals, vertex_normals
+from ..mesh.pointfiles import data_lines
 from ..sv.step import Quadratic
 
 
@@ -53,12 +54,7 @@ def load_landmarks(path, n_source: int, T_V: np.ndarray) -> Landmarks:
     if not path.exists():
         raise InputError(f"{path}: landmark file not found")
     src, tv, pts = [], [], []
-    for no, line in enumerate(read_text(path, "landmark file").splitlines(), start=1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
-            continue
-        tok = text.replace(",", " ").split()
-        where = f"{path}:{no}"
+    for _, where, tok in data_lines(path, read_text(path, "landmark file")):
         if len(tok) not in (2, 4):
             raise InputError(f"{where}: expected 'source_vertex target_vertex' or "
                              f"'source_vertex x y z', got {len(tok)} fields")
