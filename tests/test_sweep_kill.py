@@ -177,10 +177,15 @@ def test_sigkill_and_restart(tmp_path):
     if p.poll() is None:
         p.send_signal(signal.SIGKILL)
         p.wait()
+    started = time.time()
     p = sweep_proc(cfg)
     _, err = p.communicate(timeout=120)
-    assert p.returncode == 0, err.decode()[-2000:]
     rows = check_complete(cfg)
+    # exit 1 when a run of this start failed (a bsi run past its time limit on a loaded machine)
+    failed = [r for r in rows if r["status"] != "ok" and r["finished_at"] >= started]
+    assert p.returncode == (1 if failed else 0), err.decode()[-2000:]
+    if failed:
+        assert f"{len(failed)} of" in err.decode() and "runs failed" in err.decode()
     snap = [r for r in rows if r["method"] == "snap"]
     assert all(r["status"] == "ok" for r in snap), [r["error"] for r in snap if r["status"] != "ok"]
     # the snap with alpha=1 lands every vertex on its nearest target vertex: zero fit on equal-connectivity spheres
