@@ -70,13 +70,14 @@ class Certificate:
         return asdict(self)
 
     def line(self) -> str:
-        """One line: ``certified: 0 flipped tets, scaled distortion ≤ 2 (s = 1.12), coverage
-        100 %, 0 folds`` or ``NOT certified: <reason>; ...``."""
+        """One line: ``certified: 0 flipped tets, scaled distortion ≤ 2 (max 2, s = 1.12),
+        coverage 100 %, 0 folds, ...`` or ``NOT certified (<reason>): ...``."""
         parts = [f"{self.flipped_tets} flipped tets"]
+        rel = "≤" if self.violating_tets == 0 else "above"
         if self.bound == "scaled_isometric":
-            parts.append(f"scaled distortion {self.max_distortion:.6g} ≤ {self.k:g} (s = {self.scale:.6g})")
+            parts.append(f"scaled distortion {rel} {self.k:g} (max {self.max_distortion:.4g}, s = {self.scale:.4g})")
         elif self.bound == "conformal":
-            parts.append(f"conformal distortion {self.max_distortion:.6g} ≤ {self.k:g}")
+            parts.append(f"conformal distortion {rel} {self.k:g} (max {self.max_distortion:.4g})")
         if self.coverage is not None:
             parts.append(f"coverage {100 * self.coverage:.4g} %")
         if self.surface_folds is not None:

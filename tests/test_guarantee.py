@@ -94,9 +94,10 @@ handles:
     rotate:
       - {axis: [1, 0, 0], degrees: 70}
     translate: [-2, 0, 2]
+hard: false
 energy: arap
 space: bsi
-k: 1.4142135623730951
+k: 1.2
 max_rounds: 4
 eps: 1.0e-3
 """
@@ -111,7 +112,7 @@ def test_active_bsi_bound_holds_and_binds(tmp_path, capsys):
     A = jacobians(rest.points, dfm.points, rest.cells_dict["tetra"])
     sig = np.linalg.svd(A, compute_uv=False)
     m = json.loads((out / "metrics.json").read_text())
-    s, k = m["scale"], np.sqrt(2)
+    s, k = m["scale"], 1.2
     assert m["solver"] == "active" and m["certified"] is True
     assert np.all(np.linalg.det(A) > 0)
     dist = np.maximum(sig[:, 0] / s, s / sig[:, 2])
