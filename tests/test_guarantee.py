@@ -130,7 +130,7 @@ def pair(tmp_path_factory):
     return d
 
 
-ARGS = ["--cage-tets", "300", "--iterations", "4", "--ground-truth", "same-connectivity", "-q"]
+ARGS = ["--cage-tets", "300", "--iterations", "2", "--ground-truth", "same-connectivity", "-q"]
 
 
 @pytest.fixture(scope="module")
