@@ -126,7 +126,7 @@ def test_other_field_errors(ds):
     text = base.replace("delta: [0.1, 0.2, 0.3]", "delta: [0.1, 0.2, 0.3]\n      gamma: [1]")
     fails(ds, text, "methods[1].grid.gamma", line_of(text, "gamma: [1]"), "unknown parameter")
     text = base.replace("k_max: 2.5", "k_max: 0.5")
-    fails(ds, text, "methods[1].params.k_max", line_of(text, "k_max: 0.5"), "greater than or equal to 1")
+    fails(ds, text, "methods[1].params.k_max", line_of(text, "k_max: 0.5"), "greater than 1")
     text = base.replace("pairs: all", "pairs: some")
     fails(ds, text, "dataset.pairs", line_of(text, "pairs: some"))
     text = base.replace("time_limit: 60", "time_limit: -1")
