@@ -98,10 +98,7 @@ def test_full_disk_at_any_write_leaves_the_old_folder(pair, cached, tmp_path, ca
             raise OSError(errno.ENOSPC, "No space left on device", str(b))
         return real(a, b)
 
-    monkeypatch.setattr(atomic.os, "replace", replace)
-    import bsi_icp.mesh.io as mio
-
-    monkeypatch.setattr(mio.os, "replace", replace)
+    monkeypatch.setattr(atomic.os, "replace", replace)   # every file is written by atomic.atomic_path
     code, err = run(["register", *map(str, pair), "-o", str(out), "--overwrite", *FAST], capsys)
     if fail_at < len(calls):
         assert code == 2 and len(err) == 1 and "No space left" in err[0]
