@@ -103,32 +103,36 @@ def test_an_uncertified_round_is_solved_again_by_the_exact_backend(monkeypatch):
 def test_a_round_uncertified_after_the_resolve_ends_the_run_with_the_last_certified_x():
     tmpl, mesh = twisted()
     x0 = tmpl.initial_x(mesh.V)
-    good = algorithm2(tmpl.round, x0, get_solver("clarabel"), max_rounds=1, eps=0.0)
-    assert good.certified
 
     class FailsFromRound:
-        """clarabel for phase I and the first ``ok`` rounds, then an x outside the bounds."""
+        """``active`` for phase I and the first ``ok`` rounds, then an x outside the bounds."""
 
         name = "fails"
 
         def __init__(self, ok):
-            self.ok, self.calls, self.inner = ok, 0, Violating()
+            self.ok, self.calls, self.good, self.bad = ok, 0, get_solver("active"), Violating()
+            self.last_good = None
+
+        @property
+        def phase1(self):
+            return self.good.phase1
 
         def solve(self, problem, warm=None):
-            if "t" in problem.names:          # a phase-I problem (relaxed bounds)
-                return self.inner.inner.solve(problem, warm)
-            self.calls += 1
-            if self.calls <= self.ok:
-                return self.inner.inner.solve(problem, warm)
-            return self.inner.solve(problem, warm)
+            if self.calls < self.ok:
+                res = self.good.solve(problem, warm)   # an infeasible first round raises: not counted
+                self.calls += 1
+                self.last_good = res.x
+                return res
+            return self.bad.solve(problem, warm)
 
     bad = FailsFromRound(ok=1)
     res = algorithm2(tmpl.round, x0, bad, max_rounds=4, eps=0.0, ftol=-np.inf, exact=Violating())
     assert [h["accepted"] for h in res.history] == [True, False]
+    assert res.history[0]["certified"]
     assert not res.history[1]["certified"] and res.history[1]["resolved"]
     assert res.failed_round == 1
     # the returned x is round 0's, certified
-    np.testing.assert_array_equal(res.x, good.x)
+    np.testing.assert_array_equal(res.x, bad.last_good)
     assert res.certified
     # failing from the first round with an uncertified start: marked uncertified
     far = x0.copy()
