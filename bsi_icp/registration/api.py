@@ -156,22 +156,6 @@ def _file_of(S):
     return S.file if S.file is not None else MeshFile(S.path, S.V, S.F, np.arange(len(S.V)))
 
 
-def _file_weights(W, to_surface: np.ndarray, CV: np.ndarray, CT: np.ndarray, P: np.ndarray):
-    """Rows of the cage embedding for the file vertices ``P (n0, 3)``: row ``to_surface[j]``
-    of W where the file vertex is a surface vertex, a new embedding where a repair removed it."""
-    import scipy.sparse as sp
-
-    from ..mesh import embedding
-
-    kept = np.flatnonzero(to_surface >= 0)
-    gone = np.flatnonzero(to_surface < 0)
-    if not len(gone):
-        return W[to_surface]
-    blocks = [W[to_surface[kept]], embedding.embed(CV, CT, P[gone])]
-    order = np.argsort(np.r_[kept, gone])
-    return sp.vstack(blocks).tocsr()[order]
-
-
 def _file_landmarks(lm, path, S, mf):
     """Landmarks read in the file's numbering, moved to the repaired surface's numbering."""
     from .correspondences import Landmarks
@@ -327,8 +311,11 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     deformed = W @ state.U
     est = estimation(cfg.method)
     scale = est.distortion_scale(state.scale)
-    SV_file = _apply(al.matrix, s_file.V)
-    W_file = _file_weights(W, s_file.to_surface, cage.V, cage.T, SV_file)
+    from ..mesh import embedding
+
+    # the file's own vertices, not rounded to the grid: the written source is the saved map of them
+    SV_file = _apply(al.matrix, (_file_of(S_in).V - c) / d)
+    W_file = embedding.embed(cage.V, cage.T, SV_file)
     deformed_file = W_file @ state.U
     # back to the input's units
     M_in = _similarity_back(al.matrix, c, d)
