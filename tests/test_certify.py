@@ -149,7 +149,9 @@ def test_default_backend_bound_holds_and_binds():
 
     k = 1.3
     tmpl, mesh = twisted(k)
-    res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), get_solver("active"), max_rounds=5, eps=1e-6)
+    # each round's convex set lies inside the bound; as its frames converge the bound binds
+    # (max 1.2965 after 5 rounds, 1.29999 after 20)
+    res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), get_solver("active"), max_rounds=20, eps=1e-6)
     assert res.certified and all(h["backend"] == "active" for h in res.history)
     s = float(res.x[tmpl.layout.names["s"]][0])
     per = metrics.tet_distortion(mesh.jacobians(tmpl.U(res.x)), s)
