@@ -1,4 +1,5 @@
-"""Step problems shared by the backend tests: a bent bar with handles, in every space."""
+"""Step problems shared by the backend tests: a bent bar with handles, in every space, and a
+twisted bar for Algorithm 2."""
 
 import numpy as np
 
@@ -29,3 +30,17 @@ def instance(energy, space, hard=True, angle=30.0):
 CASES = [("aaap", Space("bi", 1.4), True), ("aaap", Space("bsi", 1.2), True), ("arap", Space("bsi", 1.5), False),
          ("arap", Space("bcd", 1.6), True), ("lscm", Space("none"), True), ("l1cm", Space("bsi", 1.4), True),
          ("eqc", Space("eqc", 3.0), True), ("dirichlet", Space("bi", 1.5), False)]
+
+
+def twisted_bar(nx=8, angle=60.0, lift=2.0):
+    """A bar whose far end is turned by ``angle`` about x and moved by (−1, 0, lift) while the
+    near end is held: the mesh and its handles."""
+    V, T = bar(nx, 2, 2)
+    mesh = TetMesh(V, T)
+    fixed = np.flatnonzero(V[:, 0] <= 0.5)
+    moved = np.flatnonzero(V[:, 0] >= nx - 0.5)
+    th = np.deg2rad(angle)
+    R = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])
+    c = V[moved].mean(0)
+    tgt = (V[moved] - c) @ R.T + c + [-1.0, 0.0, lift]
+    return mesh, pb.Handles(np.r_[fixed, moved], np.r_[V[fixed], tgt])

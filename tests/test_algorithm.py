@@ -4,24 +4,12 @@ import numpy as np
 import pytest
 
 from bsi_icp import metrics
-from bsi_icp.mesh.generate import bar
 from bsi_icp.sv import problem as pb
 from bsi_icp.sv.algorithm import algorithm2, eqc, relax
 from bsi_icp.sv.solvers import get_solver
 from bsi_icp.sv.spaces import Space
-from bsi_icp.mesh.tetmesh import TetMesh
 
-
-def twisted_bar(nx=8, angle=60.0, lift=2.0):
-    V, T = bar(nx, 2, 2)
-    mesh = TetMesh(V, T)
-    fixed = np.flatnonzero(V[:, 0] <= 0.5)
-    moved = np.flatnonzero(V[:, 0] >= nx - 0.5)
-    th = np.deg2rad(angle)
-    R = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])
-    c = V[moved].mean(0)
-    tgt = (V[moved] - c) @ R.T + c + [-1.0, 0.0, lift]
-    return mesh, pb.Handles(np.r_[fixed, moved], np.r_[V[fixed], tgt])
+from step_cases import twisted_bar
 
 
 CASES = [("arap", Space("none")), ("arap", Space("bsi", 1.3)), ("arap", Space("bcd", 1.5)),

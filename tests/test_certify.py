@@ -5,32 +5,21 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bsi_icp.mesh.generate import bar
 from bsi_icp.sv import problem as pb
 from bsi_icp.sv.algorithm import algorithm2
-from bsi_icp.sv.polar import closest_rotation
 from bsi_icp.sv.solvers import StepSolver, get_solver
 from bsi_icp.sv.spaces import Space
 from bsi_icp.sv.step import StepResult, certify
-from bsi_icp.mesh.tetmesh import TetMesh
 
-from step_cases import instance
+from step_cases import instance, twisted_bar
 
 BACKENDS = ["active", "ipm", "clarabel", "admm", "cvxpy", "active:clarabel"]
 
 
 def twisted(k: float = 1.3, nx: int = 6, angle: float = 60.0):
-    """A bar twisted by its end handles (hard): a round template and the rest vertices."""
-    V, T = bar(nx, 2, 2)
-    mesh = TetMesh(V, T)
-    fixed = np.flatnonzero(V[:, 0] <= 0.5)
-    moved = np.flatnonzero(V[:, 0] >= nx - 0.5)
-    th = np.deg2rad(angle)
-    R = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])
-    c = V[moved].mean(0)
-    tgt = (V[moved] - c) @ R.T + c + [-1.0, 0.0, 1.0]
-    tmpl = pb.build(mesh, "arap", Space("bsi", k), pb.Handles(np.r_[fixed, moved], np.r_[V[fixed], tgt]))
-    return tmpl, mesh
+    """A bar twisted by its end handles (hard): a round template and the rest mesh."""
+    mesh, handles = twisted_bar(nx, angle, lift=1.0)
+    return pb.build(mesh, "arap", Space("bsi", k), handles), mesh
 
 
 @pytest.mark.parametrize("name", BACKENDS)
