@@ -256,3 +256,29 @@ def output_folder(path: str | os.PathLike, overwrite: bool = False, option: str 
     except OSError as exc:
         raise _output_error(target, exc, option) from None
     return OutputFolder(target, stage)
+
+
+@contextmanager
+def staged_files(folder: str | os.PathLike, option: str = "-o/--out"):
+    """Yield a hidden staging folder inside ``folder``; once the block succeeds, move each file
+    written there into ``folder`` (one rename each, after all the work), else remove it.
+
+    For outputs that share a folder with other files (figures into docs/img): a failure or a
+    kill during the work leaves ``folder`` as it was; no file is ever half written.
+    """
+    folder = output_dir(folder, option)
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=".staged-", dir=folder))
+    except OSError as exc:
+        raise _output_error(folder, exc, option) from None
+    try:
+        yield stage
+        for p in sorted(stage.iterdir()):
+            usual_mode(p)
+            os.replace(p, folder / p.name)
+    except OSError as exc:
+        if exc.errno in _FS_ERRORS:
+            raise _output_error(folder, exc, option) from None
+        raise
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

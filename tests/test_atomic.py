@@ -4,7 +4,7 @@ import errno
 
 import pytest
 
-from bsi_icp.atomic import atomic_path, output_dir, output_file, write_json
+from bsi_icp.atomic import atomic_path, output_dir, output_file, staged_files, write_json
 from bsi_icp.errors import OutputError
 
 
@@ -55,3 +55,37 @@ def test_other_errors_while_writing_pass_through(tmp_path):
         with atomic_path(tmp_path / "m.json"):
             raise ValueError("not a file-system error")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_staged_files_appear_together_or_not_at_all(tmp_path):
+    folder = tmp_path / "img"
+    folder.mkdir()
+    (folder / "other.png").write_bytes(b"kept")
+    (folder / "a.png").write_bytes(b"old a")
+    with pytest.raises(RuntimeError):
+        with staged_files(folder) as stage:
+            (stage / "a.png").write_bytes(b"new a")
+            raise RuntimeError("killed half-way through the figures")
+    assert sorted(p.name for p in folder.iterdir()) == ["a.png", "other.png"]   # no staging folder left
+    assert (folder / "a.png").read_bytes() == b"old a"
+    with staged_files(folder) as stage:
+        (stage / "a.png").write_bytes(b"new a")
+        (stage / "b.png").write_bytes(b"new b")
+    assert sorted(p.name for p in folder.iterdir()) == ["a.png", "b.png", "other.png"]
+    assert (folder / "a.png").read_bytes() == b"new a"
+
+
+def test_rotations_figures_leave_the_folder_as_it_was_on_failure(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from bsi_icp.commands.rotations import app
+    from bsi_icp.report import rotation_figures
+
+    def half(out, **kw):
+        (out / "rotations_karcher.png").write_bytes(b"png")
+        raise RuntimeError("stopped after the first figure")
+
+    monkeypatch.setattr(rotation_figures, "write_docs_figures", half)
+    res = CliRunner().invoke(app, ["figures", "-o", str(tmp_path / "img")])
+    assert isinstance(res.exception, RuntimeError), res.output
+    assert list((tmp_path / "img").iterdir()) == []

@@ -41,21 +41,12 @@ def test_relative_results_do_not_depend_on_units(runs, scale, offset):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not (DATA / "human").exists(), reason="shared data absent")
-def test_human_pair_gt_does_not_depend_on_units(tmp_path):
-    """fTetWild (the interior cage) is not deterministic, even at one scale: the scaled runs
-    reuse the first run's cage (cage_source.vtu), scaled with the pair."""
-    from bsi_icp.mesh.io import save_tetmesh
-
+def test_human_pair_gt_does_not_depend_on_units():
+    """The defaults (the solid cage, built on the unit-free frame) at three scales of the pair."""
     S = load_surface(DATA / "human" / "test_source.obj")
     T = load_surface(DATA / "human" / "test_target.obj")
-    first = register((S.V, S.F), (T.V, T.F), ground_truth="same-connectivity")
-    Minv = np.linalg.inv(first.alignment)
-    CV = first.cage_V @ Minv[:3, :3].T + Minv[:3, 3]
-    gt = {}
-    for scale in (1.0, 1e-3, 1e6):
-        cage = save_tetmesh(tmp_path / f"cage_{scale:g}.vtu", CV * scale, first.cage_T)
-        res = register((S.V * scale, S.F), (T.V * scale, T.F), {"cage_file": str(cage)},
-                       ground_truth="same-connectivity")
-        gt[scale] = res.metrics["gt_mean"]
+    gt = {scale: register((S.V * scale, S.F), (T.V * scale, T.F), ground_truth="same-connectivity").metrics["gt_mean"]
+          for scale in (1.0, 1e-3, 1e6)}
+    print("human pair gt_mean by scale:", gt)
     assert gt[1e-3] == pytest.approx(gt[1.0], rel=1e-6)
     assert gt[1e6] == pytest.approx(gt[1.0], rel=1e-6)

@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 import typer
 
-from ..atomic import output_dir, output_file
+from ..atomic import output_file, staged_files
 from ..errors import InputError
 from ..rotation_files import format_rotation, read_rotations
 
@@ -76,8 +76,9 @@ def figures(out: Path = typer.Option(Path("docs/img"), "-o", "--out", help="fold
     """Regenerate docs/img/rotations_*.png and print the tables of docs/rotations.md."""
     from ..report.rotation_figures import write_docs_figures
 
-    output_dir(out)
-    write_docs_figures(out, seed=seed, solver=solver, echo=typer.echo)
+    with staged_files(out) as stage:   # the three PNGs appear together, after all the work
+        write_docs_figures(stage, seed=seed, solver=solver, echo=typer.echo)
+    typer.echo(f"\nwrote {out}/rotations_grid.png, rotations_karcher.png, rotations_convergence.png")
 
 
 def main(argv: list[str] | None = None) -> None:

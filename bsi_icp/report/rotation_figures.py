@@ -188,4 +188,3 @@ def write_docs_figures(out: Path, seed: int = 0, solver: str = "clarabel", echo=
     echo("|---|---|---|---|---|")
     for name, (o, a, oo, ao) in err.items():
         echo(f"| {name} | {o:.1e} | {a:.1e} | {oo:.1e} | {ao:.1e} |")
-    echo(f"\nwrote {out}/rotations_grid.png, rotations_karcher.png, rotations_convergence.png")
