@@ -22,15 +22,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
-# human test pair: the register defaults (a watertight source: cage "auto" is the solid cage)
-BODY = {"align": "similarity", "cage": "auto", "cage_tets": 3000, "iterations": 30, "rounds": 1, "k_max": 2.5,
-        "delta": 0.1, "lambda_smooth": 1e-4, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
-# jump pairs (large articulation, landmarks): configs/register/body.yaml
-JUMP = {"align": "none", "cage": "solid", "cage_tets": 3000, "iterations": 10, "rounds": 1, "k_max": 2.0,
-        "delta": 0.2, "hks_eigenpairs": 30, "lambda_smooth": 1e-4}
-# teeth: configs/register/anatomical.yaml
-TEETH = {"align": "similarity", "cage": "enclosing", "cage_tets": 6000, "iterations": 45, "rounds": 1, "k_max": 3.5,
-         "delta": 0.1, "lambda_smooth": 1e-6, "lambda_r_max": 0.1, "lambda_r_min": 5e-4, "delta_r": 1.3}
+
+def _preset(name: str) -> dict:
+    import yaml
+
+    return yaml.safe_load((ROOT / "configs" / "register" / f"{name}.yaml").read_text())
+
+
+# human test pair: the register defaults; jump pairs (large articulation, landmarks):
+# configs/register/body.yaml; teeth: configs/register/anatomical.yaml
+BODY: dict = {}
+JUMP = _preset("body")
+TEETH = _preset("anatomical")
 
 
 def cases(which):

@@ -44,3 +44,55 @@ def test_transfer_carries_a_piecewise_affine_map_exactly():
     d, d2 = metrics.tet_distortion(A), metrics.tet_distortion(A2)
     assert np.isclose(d2["isometric"].max(), d["isometric"].max())
     assert int(d2["flipped"].sum()) == int(d["flipped"].sum())
+
+
+def _two_close_blocks(gap: float):
+    """Two unit cubes' surfaces side by side in x, ``gap`` apart (one watertight surface of two parts)."""
+    import trimesh
+
+    a = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    a = a.subdivide().subdivide()
+    b = a.copy()
+    b.apply_translation((1.0 + gap, 0.0, 0.0))
+    m = trimesh.util.concatenate([a, b])
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+def _faces_components(T):
+    """Connected components of tets through shared faces."""
+    import scipy.sparse as sps
+    from scipy.sparse.csgraph import connected_components
+
+    F = np.sort(T[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
+    _, inv = np.unique(F, axis=0, return_inverse=True)
+    owner = np.repeat(np.arange(len(T)), 4)
+    G = sps.csr_matrix((np.ones(len(owner)), (owner, inv.ravel())))
+    return connected_components(G @ G.T, directed=False)[0]
+
+
+def test_grid_cage_parents_contain_each_fine_tet_and_carry_the_map_exactly():
+    from bsi_icp.mesh.embedding import locate
+    from bsi_icp.mesh.solid_cage import solid_cells
+
+    SV, SF = _two_close_blocks(gap=0.3)
+    cells = solid_cells(SV, SF, target_tets=3000)    # cells of about 0.2: the blocks apart
+    FV, FT = cells.tets()
+    CV, CT = cells.parents().tets()                  # cells of about 0.4: the blocks share cells
+    assert _faces_components(FT) == 2 and _faces_components(CT) == 1
+    assert len(CT) < len(FT) / 4
+    # every fine tet lies in one coarse tet: its centroid's coarse tet holds its four corners
+    tc, _ = locate(CV, CT, FV[FT].mean(axis=1), tol=-1e-9)
+    assert (tc >= 0).all()
+    X = CV[CT[tc]]                                    # (m, 4, 3) the coarse tet of each fine tet
+    D = np.transpose(X[:, 1:] - X[:, :1], (0, 2, 1))
+    lam = np.linalg.solve(D[:, None], (FV[FT] - X[:, :1])[..., None])[..., 0]   # (m, 4, 3)
+    bary = np.concatenate([1 - lam.sum(axis=2, keepdims=True), lam], axis=2)
+    assert bary.min() >= -1e-9
+    # so a map affine on each coarse tet has the coarse Jacobian on each fine tet
+    rng = np.random.default_rng(0)
+    U = CV + 0.03 * rng.standard_normal(CV.shape)
+    tv, bv = locate(CV, CT, FV, tol=1e-9)
+    UF = np.einsum("ij,ijk->ik", bv, U[CT[tv]])
+    np.testing.assert_allclose(_jacobians(FV, FT, UF), _jacobians(CV, CT, U)[tc], atol=1e-9)
+    # and every surface vertex is in the fine cage
+    assert (locate(FV, FT, SV)[0] >= 0).all()

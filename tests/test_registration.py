@@ -74,7 +74,10 @@ def test_baseline_runs_and_reports_same_metrics(pair):
 
 def test_reused_cage_file_gives_the_same_output(pair, tmp_path):
     """fTetWild (the interior cage) is not deterministic; a saved cage makes a run repeatable."""
-    cfg = dict(FAST, method="bsi", cage="interior", align="similarity", solver="active", extrapolate=True)
+    # one level: a refined interior cage passes the kernels' threading threshold, where sums
+    # are not reproducible to the last bit
+    cfg = dict(FAST, method="bsi", cage="interior", align="similarity", solver="active", extrapolate=True,
+               cage_levels=1)
     first = register(*pair, cfg)
     first.save(tmp_path / "a")
     again = [register(*pair, dict(cfg, cage_file=str(tmp_path / "a" / "cage_source.vtu"))) for _ in range(2)]
@@ -136,13 +139,14 @@ def test_ctrl_c_propagates_without_keep_or_before_the_first_iteration(pair, inte
 
 
 def test_coarse_to_fine_ends_on_the_refined_cage_within_the_bound(pair, tmp_path):
-    """cage_levels 2: the last iterations run on the coarse cage refined 1:8; the written
-    result is that cage, and its guarantee is recomputed from the files."""
+    """cage_levels 2: the first iterations run on the parent cells of the enclosing grid cage,
+    the last ones on the cage itself; the written result is the fine cage, and its guarantee
+    is recomputed from the files."""
     cfg = dict(FAST, method="bsi", cage_levels=2, cage_tets=800, fine_iterations=3)
     res = register(*pair, cfg, ground_truth="same-connectivity")
     res.save(tmp_path)
     m = res.metrics
-    assert m["cage_tets"] == 8 * m["coarse_cage_tets"] and m["iterations"] == FAST["iterations"]
+    assert m["coarse_cage_tets"] < m["cage_tets"] / 3 and m["iterations"] == FAST["iterations"]
     rest, dfm = meshio.read(tmp_path / "cage_rest.vtu"), meshio.read(tmp_path / "cage_deformed.vtu")
     from bsi_icp.mesh.tetmesh import TetMesh
 

@@ -16,6 +16,8 @@ corners are inside S. Surface points outside it are embedded by moving least squ
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import MeshError
@@ -72,6 +74,32 @@ def _cells_to_tets(ijk, lo, n, h):
     return V, _orient(V, T)
 
 
+@dataclass(frozen=True)
+class GridCells:
+    """Kept cells ``ijk (c, 3)`` of the grid with origin ``lo (3,)``, ``n (3,)`` cells per axis
+    and cell size ``h``; :meth:`tets` is their Kuhn tet mesh.
+
+    The Kuhn split of every cell (generate._KUHN, diagonal from corner 0 to corner 7) is the
+    arrangement of the planes x_i ∈ hℤ and x_i − x_j ∈ hℤ about ``lo``. The grid of size 2h on
+    the same origin has a subset of those planes, so each tet of a cell lies inside one tet of
+    its parent cell (:meth:`parents`): a map affine on the parents' tets is affine on the
+    children's, with the parent's Jacobian.
+    """
+
+    ijk: np.ndarray
+    lo: np.ndarray
+    n: np.ndarray
+    h: float
+
+    def tets(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(CV (v, 3), CT (6 c, 4))``: the cells' Kuhn tets, positively oriented."""
+        return _cells_to_tets(self.ijk, self.lo, self.n, self.h)
+
+    def parents(self) -> "GridCells":
+        """The cells of the grid of size 2h (same origin) that hold a kept cell."""
+        return GridCells(np.unique(self.ijk // 2, axis=0), self.lo, (np.asarray(self.n) + 1) // 2, 2.0 * self.h)
+
+
 def _bisect_cell_size(count, target, h0):
     """Cell size h with ``count(h)`` (decreasing in h) closest to target, by bisection on log h."""
     lo, hi = h0 / 8, h0 * 8
@@ -91,6 +119,11 @@ def _bisect_cell_size(count, target, h0):
 
 
 def _voxel_enclosing(V, F, target_tets, margin):
+    return voxel_enclosing_cells(V, F, target_tets, margin).tets()
+
+
+def voxel_enclosing_cells(V: np.ndarray, F: np.ndarray, target_tets: int, margin: float) -> GridCells:
+    """The grid cells of the voxel enclosing cage (module docstring), about ``target_tets``/6 of them."""
     index = SurfaceIndex(V, F)
     diag = _diag(V)
     pad = margin * diag
@@ -113,7 +146,7 @@ def _voxel_enclosing(V, F, target_tets, margin):
     h0 = max((6 * 2 * (pad + 0.01 * diag) * area / target_tets) ** (1 / 3), 1e-6 * diag)
     h = _bisect_cell_size(count, target_tets, h0)
     ijk, lo, n = kept(h)
-    return _cells_to_tets(ijk, lo, n, h)
+    return GridCells(ijk, lo, n, h)
 
 
 # ----------------------------------------------------------------------- tetwild cages

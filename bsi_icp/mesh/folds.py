@@ -48,10 +48,23 @@ def folded(V: np.ndarray, F: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | 
     F = np.asarray(F, dtype=np.int64)
     a, b = edge_neighbours(F) if pairs is None else pairs
     n = unit_normals(V, F)
-    S = np.zeros_like(n)
-    np.add.at(S, a, n[b])
-    np.add.at(S, b, n[a])
+    idx = np.concatenate([a, b])
+    nb = np.concatenate([n[b], n[a]])
+    S = np.stack([np.bincount(idx, nb[:, j], minlength=len(F)) for j in range(3)], axis=1)
     return np.einsum("ij,ij->i", n, S) <= 0
+
+
+class FoldCounter:
+    """``count(V1)``: the folds of ``V0 → V1`` (:func:`surface_folds`) for many V1 of one
+    surface ``V0 (n, 3)``, ``F (f, 3)``: the edge pairs and the rest folds are found once."""
+
+    def __init__(self, V0: np.ndarray, F: np.ndarray):
+        self.F = np.asarray(F, dtype=np.int64)
+        self.pairs = edge_neighbours(self.F)
+        self.rest = folded(V0, self.F, self.pairs)
+
+    def count(self, V1: np.ndarray) -> int:
+        return int((folded(V1, self.F, self.pairs) & ~self.rest).sum())
 
 
 def new_folds(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:

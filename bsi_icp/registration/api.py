@@ -89,6 +89,46 @@ def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
     return CV, CT, "enclosing"
 
 
+def _build_cage_levels(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
+    """(CV, CT, kind, fine) for two levels. A grid cage (solid, voxel enclosing) is built at
+    ``cfg.cage_tets`` and the coarse cage is its parent cells, of twice the size, so the fine
+    cage keeps the fine cells' separation of close parts; ``fine = (FV, FT)``. Other cages:
+    the coarse cage has an eighth of the tets and ``fine`` is None (it is refined 1:8)."""
+    from ..mesh import cage as cage_mod
+    from ..mesh.solid_cage import solid_cells
+
+    kind = cfg.cage
+    if kind == "auto":
+        kind = "solid" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
+    cells = None
+    try:
+        if kind == "solid":
+            cells = solid_cells(SV, SF, target_tets=cfg.cage_tets)
+    except MeshError as exc:
+        if cfg.cage != "auto":
+            raise
+        warnings.warn(f"{kind} cage failed ({exc}); using the enclosing cage")
+        kind = "enclosing"
+    if kind == "enclosing" and (cfg.cage_method or "voxel") == "voxel":
+        cells = cage_mod.voxel_enclosing_cells(SV, SF, cfg.cage_tets, cfg.cage_margin)
+    if cells is None:
+        CV, CT, kind = _build_cage(SV, SF, cfg.model_copy(update={"cage_tets": max(50, cfg.cage_tets // 8)}))
+        return CV, CT, kind, None
+    CV, CT = cells.parents().tets()
+    return CV, CT, kind, cells.tets()
+
+
+def _barycentric_rows(CV: np.ndarray, CT: np.ndarray, P: np.ndarray) -> sp.csr_matrix:
+    """``B (len(P), len(CV))`` with ``B @ CV == P``: the barycentric rows of points inside the cage."""
+    from ..mesh import embedding
+
+    tet, bary = embedding.locate(CV, CT, P, tol=1e-9)
+    if (tet < 0).any():
+        raise MeshError(f"{int((tet < 0).sum())} vertices of the fine cage are outside the coarse one")
+    rows = np.repeat(np.arange(len(P)), 4)
+    return sp.csr_matrix((bary.ravel(), (rows, CT[tet].ravel())), shape=(len(P), len(CV)))
+
+
 def _embed(CV: np.ndarray, CT: np.ndarray, SV: np.ndarray, cfg: RegistrationConfig, kind: str):
     """``W`` with ``W @ CV == SV``: barycentric rows; vertices outside the cage get moving
     least squares rows only when ``cfg.extrapolate`` (no bound holds for them), else MeshError."""
@@ -254,21 +294,29 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     timings["align"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    levels = cfg.cage_levels
+    levels = 1 if cfg.cage_file else cfg.cage_levels   # a given cage is used as it is
+    nested = None
     if cfg.cage_file:   # in the source's frame: aligned like the source
         CV, CT = _apply(al.matrix, (cage_file[0] - c) / d), cage_file[1]
         cage_kind = "file"
-    else:  # with two levels, the coarse cage has an eighth of the tets its refinement will have
-        coarse_cfg = cfg.model_copy(update={"cage_tets": max(50, cfg.cage_tets // 8)}) if levels == 2 else cfg
-        CV, CT, cage_kind = _build_cage(SV, S.F, coarse_cfg)
+    elif levels == 2:
+        CV, CT, cage_kind, nested = _build_cage_levels(SV, S.F, cfg)
+    else:
+        CV, CT, cage_kind = _build_cage(SV, S.F, cfg)
     cage = TetMesh(CV, CT)
     W = _embed(cage.V, cage.T, SV, cfg, cage_kind)
     if levels == 2:
         from ..mesh import refine
 
-        FV, FT, refine_P = refine.subdivide(CV, CT)
-        fine = TetMesh(FV, FT)
-        W_fine = refine.refined_embedding(W, FV, FT, SV)
+        if nested is not None:   # the finer grid's cells: each of its tets inside a coarse one
+            FV, FT = nested
+            refine_P = _barycentric_rows(CV, CT, FV)
+            fine = TetMesh(FV, FT)
+            W_fine = _embed(fine.V, fine.T, SV, cfg, cage_kind)
+        else:
+            FV, FT, refine_P = refine.subdivide(CV, CT)
+            fine = TetMesh(FV, FT)
+            W_fine = refine.refined_embedding(W, FV, FT, SV)
     timings["cage"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

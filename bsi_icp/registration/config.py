@@ -21,16 +21,18 @@ class RegistrationConfig(StrictModel):
     align: Literal["none", "similarity", "global"] = "similarity"
     cage: Literal["auto", "solid", "enclosing", "interior"] = Field(
         "auto", description="auto: solid for a watertight source (articulated bodies), else enclosing")
-    cage_tets: int = Field(3000, ge=50, le=500_000)
+    cage_tets: int = Field(16000, ge=50, le=500_000, description="tets of the (finest) cage")
     cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
                                      "the cage instead of building one; a run's cage_source.vtu can be reused")
     extrapolate: bool = Field(False, description="embed source vertices outside the cage by moving least "
                               "squares (no bound applies to them: reported as uncovered); otherwise every "
                               "vertex must lie in the cage")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
-    cage_levels: int = Field(1, ge=1, le=2, description="2: the ICP loop runs on a cage of cage_tets/8 tets, then its "
-                             "last fine_iterations on that cage refined 1:8 (about cage_tets), the map carried over exactly")
-    fine_iterations: int = Field(20, ge=1, description="iterations on the refined cage when cage_levels is 2")
+    cage_levels: int = Field(2, ge=1, le=2, description="2: coarse to fine. A grid cage (solid, voxel enclosing) "
+                             "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
+                             "cells (the grid of twice the cell size, about an eighth of the tets), each fine tet inside "
+                             "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
+    fine_iterations: int = Field(10, ge=1, description="iterations on the fine cage when cage_levels is 2")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)

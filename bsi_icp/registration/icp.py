@@ -68,10 +68,12 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     est = estimation(cfg.method)
     solver = est.solver(cfg)
     prev_fit, warm = None, None
+    fold_counter = folds.FoldCounter(rest_surface, surface_faces) \
+        if surface_faces is not None and rest_surface is not None else None
     for n in range(len(state.history), cfg.iterations if stop is None else min(stop, cfg.iterations)):
         try:
             done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_fit, warm, progress,
-                                              surface_faces, rest_surface)
+                                              surface_faces, rest_surface, fold_counter)
         except KeyboardInterrupt:
             if not (keep_on_interrupt and state.history):
                 raise
@@ -84,7 +86,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
 
 
 def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, prev_fit, warm, progress,
-               surface_faces, rest_surface):
+               surface_faces, rest_surface, fold_counter):
     """One matching + deformation step; ``state`` is changed only once the step is complete.
     Returns (converged, the fit value, the solver's warm state)."""
     t0 = time.perf_counter()
@@ -104,10 +106,10 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     certificate = est.certificate(res)
     fit_value = fit.value(new.U.ravel())
     entry = _iteration_entry(n, est, new, cage, fit_value, stats, t2 - t0, res)
-    if surface_faces is not None and rest_surface is not None:
+    if fold_counter is not None:
         deformed = W @ new.U
         entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
-        entry["surface_folds"] = folds.surface_folds(rest_surface, deformed, surface_faces)
+        entry["surface_folds"] = fold_counter.count(deformed)
     state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
     state.certificate, state.last_match = certificate, raw
     state.solver_certified = entry.get("certified")

@@ -26,6 +26,7 @@ methods:
       align: none                        # the scans share one frame already
       cage: solid                        # articulation: grid cells inside the body, every vertex in a tet
       cage_tets: 1200
+      cage_levels: 1                    # one cage (the light setting)
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30
@@ -37,6 +38,7 @@ methods:
       align: none
       cage: solid
       cage_tets: 1200
+      cage_levels: 1                    # one cage (the light setting)
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30

@@ -24,6 +24,7 @@ methods:
       align: similarity                 # each tooth is in its own scanner pose and scale
       cage: enclosing
       cage_tets: 600
+      cage_levels: 1                    # one cage (the light setting)
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30
@@ -35,6 +36,7 @@ methods:
       align: similarity
       cage: enclosing
       cage_tets: 600
+      cage_levels: 1                    # one cage (the light setting)
       iterations: 10
       rounds: 1
       hks_eigenpairs: 30
