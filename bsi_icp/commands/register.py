@@ -82,14 +82,19 @@ def demo_cmd(out: Path = typer.Option(Path("out/demo"), "-o", "--out", help="out
              solver: Optional[str] = typer.Option(None, help="backend for bsi-ICP"),
              quiet: bool = typer.Option(False, "-q", "--quiet"),
              overwrite: bool = typer.Option(False, "--overwrite", help="replace a non-empty output folder (whole)")):
-    """Generate a pair (a shape and a bent, scaled, noisy copy), register it with both methods."""
+    """Generate a pair (a limb and a copy bent at a joint and stretched), register it with both
+    methods, print the comparison recomputed from the written files and write index.html and
+    comparison.png."""
     from ..atomic import output_folder
     from ..registration.demo import run_demo
+    from ..report.demo_page import write_demo_page
 
     with output_folder(out, overwrite) as tmp:
         if not quiet:
             _announce_compiling()
         run_demo(tmp, seed=seed, solver=solver, progress=not quiet, echo=typer.echo, shown=out)
+        write_demo_page(tmp)
+    typer.echo(f"results in {out}; the page: {out / 'index.html'}")
 
 
 def attach(app: typer.Typer) -> None:
