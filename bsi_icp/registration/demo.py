@@ -1,9 +1,9 @@
 """``bsi-icp demo``: a generated pair with known correspondence, registered by both methods.
 
 The pair (``mesh.shapes.limb_pair``) is a tapered capsule and a copy bent at a joint by a
-large angle, the part beyond the joint stretched along its axis, in the same frame. Both methods run with the same common
-parameters (:data:`DEMO_CONFIG`) and each its own schedule (bsi: k⁽ⁿ⁾ = 1 + (n+1)Δ up to
-k_max; baseline: λ_r⁽ⁿ⁾ = λ_r^max/δⁿ down to λ_r^min). Every number of the comparison is
+large angle, the part beyond the joint stretched along its axis, in the same frame. Both
+methods run with the same common parameters (:data:`DEMO_CONFIG`) and each its own schedule
+(bsi: k⁽ⁿ⁾ = 1 + (n+1)Δ up to k_max; baseline: λ_r⁽ⁿ⁾ = λ_r^max/δⁿ down to λ_r^min). Every number of the comparison is
 recomputed from the files each run wrote (:func:`measure_written`).
 """
 
@@ -145,7 +145,8 @@ def run_demo(out: Path, seed: int = 0, solver: str | None = None, progress: bool
         rows[method] = measure_written(out / method, src, tgt)
         line = rows[method]["certificate"]
         # the baseline claims no bound: its line is a measurement, not a certificate
-        echo(f"{method}: {line}" if method == "bsi" else f"{method}: measured (no bound claimed): {line.split(': ', 1)[1]}")
+        echo(f"{method}: {line}" if method == "bsi"
+             else f"{method}: measured (no bound claimed): {line.split(': ', 1)[1]}")
     write_json(out / "comparison.json", {"seed": seed, "pair": pair_kw, "config": dict(DEMO_CONFIG, **(config or {})),
                                          **rows})
     echo("")

@@ -173,11 +173,12 @@ def write_demo_page(out: Path) -> tuple[Path, Path]:
         tmp.write_bytes(pic)
     k = rows["bsi"]["k"]
     pair = data.get("pair", {})
-    intro = (f"The source is a capsule; the target is the same surface bent by {pair.get('angle', 0):g}° at a joint, "
-             f"stretched {pair.get('stretch', 1):g}× beyond it and noisy, in the same frame, with the source's "
-             f"connectivity, so the error to the ground truth is known for every vertex. Both methods run "
-             f"with the same common parameters and each its own schedule: bsi-ICP raises its bound k to "
-             f"{k:g}; the baseline (ARAP-regularized ICP) lowers its ARAP weight λ_r to its floor.")
+    intro = (f"The source is a tapered capsule (a limb); the target is the same surface bent by "
+             f"{pair.get('angle', 0):g}° at a joint, stretched {pair.get('stretch', 1):g}× beyond it and noisy, "
+             f"in the same frame, with the source's connectivity, so the error to the ground truth is known "
+             f"for every vertex. Both methods run with the same common parameters and each its own "
+             f"schedule: bsi-ICP raises its bound k to {k:g}; the baseline (ARAP-regularized ICP) lowers "
+             f"its ARAP weight λ_r to its floor.")
     how = ("Every number is recomputed from the written files (the cages, the deformed sources and "
            "metrics.json): the ground-truth error and the fit over the target's bounding-box diagonal, "
            "the scaled distortion with each run's global scale s (bsi: optimized with the map; "
