@@ -2,9 +2,9 @@
 
 Reads only what ``run_demo`` wrote: the pair (``pair/``), each method's registration folder
 and ``comparison.json``. The pictures show the source, the target and both deformed sources,
-each face coloured by the scaled isometric distortion max(σ1/s, s/σ3) of the cage tet that
-holds its centroid, on one colour scale [1, 2k] for both methods; faces on a flipped tet or
-folded (``mesh.folds``) are magenta. Below, the per-tet distortion histograms of both methods
+each face coloured by the largest scaled isometric distortion max(σ1/s, s/σ3) of the cage tets
+holding its three vertices, on one colour scale [1, 2k] for both methods; faces with a vertex
+in a flipped tet, or folded (``mesh.folds``), are magenta. Below, the per-tet distortion histograms of both methods
 with the bound k, and the comparison table.
 """
 
@@ -123,7 +123,7 @@ def comparison_figure(out: Path, rows: dict) -> bytes:
     tab.set_fontsize(10)
     tab.scale(1.0, 1.5)
     fig.text(0.5, 0.0, "colour: the largest scaled distortion max(σ1/s, s/σ3) of the cage tets under each face, "
-             f"one scale [1, {hi:g}] for both methods;\nmagenta: faces on a flipped tet or folded; dashed box: the "
+             f"one scale [1, {hi:g}] for both methods;\nmagenta: faces with a vertex in a flipped tet, or folded; dashed box: the "
              "target's bounding box; errors and fit over the target's bounding-box diagonal; "
              "*over the unflipped tets", ha="center", fontsize=10)
     return png(fig, bbox_inches="tight")
@@ -131,8 +131,8 @@ def comparison_figure(out: Path, rows: dict) -> bytes:
 
 def _crop(img: np.ndarray, pad: int = 8) -> np.ndarray:
     """The image ``(h, w, c)`` cut to the box of its non-white pixels, with ``pad`` pixels around."""
-    ink = np.flatnonzero((img[..., :3] < 0.97).any(axis=-1).any(axis=1)), \
-        np.flatnonzero((img[..., :3] < 0.97).any(axis=-1).any(axis=0))
+    dark = (img[..., :3] < 0.97).any(axis=-1)
+    ink = np.flatnonzero(dark.any(axis=1)), np.flatnonzero(dark.any(axis=0))
     if not len(ink[0]):
         return img
     r0, r1 = max(ink[0][0] - pad, 0), min(ink[0][-1] + pad + 1, img.shape[0])
