@@ -5,6 +5,7 @@ source vertex in a certified tet, no fold; a forced uncertified round exits 3.""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import textwrap
 
 import meshio
@@ -204,3 +205,52 @@ def test_outside_vertices_need_extrapolate(pair, capsys):
                     pair / "interior.yaml", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "extrapolate" in err[0]
+
+
+def test_per_tet_bounds_hold_and_bind_where_tightened():
+    """Space.k_tet: the tets given a tighter bound stay within it (and reach it, since the twist
+    pushes them), the others within the global k."""
+    from bsi_icp import metrics
+    from bsi_icp.sv import problem as pb
+    from bsi_icp.sv.algorithm import algorithm2
+    from bsi_icp.sv.solvers import get_solver
+    from bsi_icp.sv.spaces import Space
+    from step_cases import twisted_bar
+
+    mesh, h = twisted_bar()
+    k = 1.8
+    tight = np.zeros(mesh.m, bool)
+    tight[: mesh.m // 4] = True                          # the held quarter of the bar
+    k_tet = np.where(tight, 1.3, np.inf)
+    tmpl = pb.build(mesh, "aaap", Space("bsi", k, k_tet=k_tet), h)
+    res = algorithm2(tmpl.round, tmpl.initial_x(mesh.V), get_solver("active"), max_rounds=8, eps=0.0)
+    s = float(res.x[tmpl.layout.names["s"]][0])
+    d = metrics.tet_distortion(mesh.jacobians(tmpl.U(res.x)), s)["scaled_isometric"]
+    assert d[tight].max() <= 1.3 * (1 + 1e-6) and d[~tight].max() <= k * (1 + 1e-6)
+    assert d[tight].max() >= 1.3 * (1 - 1e-2)            # binds
+    assert d[~tight].max() > 1.3 * 1.05                  # the others use the looser bound
+    with pytest.raises(Exception):
+        Space("bsi", k, k_tet=np.array([0.5]))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[2] / "shared" / "data" / "human").exists(),
+                    reason="shared data absent")
+def test_fold_repair_removes_the_folds_of_a_body_registration():
+    """configs/register/body.yaml on jump → s005: the loop ends with a crease folded; the
+    repair rounds tighten the bound on the tets under it until no fold is left."""
+    import yaml
+
+    from bsi_icp.registration.api import register
+
+    root = Path(__file__).resolve().parents[1]
+    data = root.parent / "shared" / "data" / "human"
+    cfg = dict(yaml.safe_load((root / "configs" / "register" / "body.yaml").read_text()),
+               landmarks=str(data / "jump_landmarks_s005.txt"))
+    res = register(data / "jump_source.obj", data / "jump_target_s005.obj", cfg, ground_truth="same-connectivity")
+    loop = [e for e in res.history if "fold_repair" not in e]
+    assert loop[-1]["surface_folds"] > 0 and res.metrics["fold_repair_rounds"] > 0
+    assert res.metrics["surface_folds"] == 0 and res.metrics["certified"]
+    assert res.metrics["scaled_isometric_max"] <= cfg["k_max"] * (1 + 1e-6)
+    off = dict(cfg, fold_repair=0)
+    assert register(data / "jump_source.obj", data / "jump_target_s005.obj", off).metrics["surface_folds"] > 0

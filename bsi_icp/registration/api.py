@@ -31,7 +31,7 @@ from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .estimation import estimation
 from .guarantee import bound_of, certify, surface_measures
-from .icp import run_icp
+from .icp import repair_folds, run_icp
 from .result import RegistrationResult
 
 
@@ -351,6 +351,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
                         keep_on_interrupt=keep_on_interrupt, state=state,
                         stop=len(state.history) + cfg.fine_iterations)
+    if state.interrupted is None:
+        state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]
@@ -387,7 +389,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["fit_energy"] = float(state.history[-1]["fit_energy"]) if state.history else float("nan")
     summary["scale"] = float(scale if scale is not None else vol_scale)
     summary.update(est.final(state.stage))
-    summary["iterations"] = len(state.history)
+    summary["iterations"] = sum("fold_repair" not in e for e in state.history)
+    summary["fold_repair_rounds"] = len(state.history) - summary["iterations"]
     summary["interrupted_at"] = state.interrupted
     summary["cage_tets"] = int(cage.m)
     summary["coarse_cage_tets"] = coarse_tets

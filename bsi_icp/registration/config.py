@@ -49,6 +49,8 @@ class RegistrationConfig(StrictModel):
     # --- bsi-ICP: k^(n) = 1 + nΔ up to k_max
     k_max: float = Field(2.5, gt=1.0, description="> 1: k = 1 is the alignment stage, a rigid map")
     delta: float = Field(0.1, gt=0)
+    fold_repair: int = Field(4, ge=0, le=10, description="bsi: rounds after the loop that re-solve the last step "
+                             "with the bound of the tets under new surface folds tightened toward 1 (0: off)")
     # --- baseline: λ_r^(n) = λ_r^max / δ^n down to λ_r^min
     lambda_r_max: float = Field(0.1, gt=0)
     lambda_r_min: float = Field(5e-4, gt=0)

@@ -70,9 +70,12 @@ class BsiEstimation:
         """The stage of iteration n: this method's value from the schedule, the other kept from ``last``."""
         return Stage(self.schedule(cfg, n), last.lambda_r)
 
-    def template(self, cage, extra: Quadratic, cfg: RegistrationConfig, stage: Stage) -> pb.SimplicialProblem:
-        """The step problem on the cage: energy, space and the fit quadratic ``extra`` over U.ravel()."""
-        return pb.build(cage, "aaap", Space("bsi", stage.k), extra=extra, weights={"aaap": cfg.lambda_smooth})
+    def template(self, cage, extra: Quadratic, cfg: RegistrationConfig, stage: Stage,
+                 k_tet=None) -> pb.SimplicialProblem:
+        """The step problem on the cage: energy, space and the fit quadratic ``extra`` over
+        U.ravel(); ``k_tet (m,)`` tightens the bound of single tets (fold repair)."""
+        return pb.build(cage, "aaap", Space("bsi", stage.k, k_tet=k_tet), extra=extra,
+                        weights={"aaap": cfg.lambda_smooth})
 
     def certificate(self, res) -> dict:
         """The residuals of the bounds at the step's result, recomputed from it."""

@@ -138,3 +138,62 @@ def _iteration_entry(n, est: Estimation, state: ICPState, cage, fit_value, stats
     if certified is not None:
         e["certified"] = bool(certified)
     return e
+
+
+def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
+                 cfg: RegistrationConfig, state: ICPState, rest_surface: np.ndarray, surface_faces: np.ndarray,
+                 progress: Callable[[dict], None] | None = None) -> ICPState:
+    """Re-solve the last step while the deformed surface has new folds (bsi only).
+
+    A fold is a crease of S made sharper (mesh.folds), which a bounded injective map may do.
+    Round r = 1 … ``cfg.fold_repair`` tightens the bound of the tets T_f that hold a vertex of
+    a folded triangle or of its edge-neighbours, and of the tets sharing a vertex with those,
+    to k_j = 1 + (k − 1)/2^r (kept once tightened), and takes the step again from the current
+    map with the current correspondences. As k_j → 1 those tets move by one similarity, which
+    keeps every dihedral angle among them, so the folds in T_f go. The rounds are iterations
+    of the history (``"fold_repair": r``); the bound of every other tet is unchanged.
+    """
+    from ..mesh import embedding
+
+    if cfg.method != "bsi" or cfg.fold_repair == 0 or not state.history:
+        return state
+    counter = folds.FoldCounter(rest_surface, surface_faces)
+    a, b = counter.pairs
+    est = estimation(cfg.method)
+    solver = est.solver(cfg)
+    k_tet = np.full(cage.m, np.inf)
+    vert_tets = sp.csr_matrix((np.ones(4 * cage.m), (cage.T.ravel(), np.repeat(np.arange(cage.m), 4))),
+                              shape=(cage.n, cage.m))
+    for r in range(1, cfg.fold_repair + 1):
+        folded = np.flatnonzero(folds.folded(W @ state.U, counter.F, counter.pairs) & ~counter.rest)
+        if len(folded) == 0:
+            break
+        tris = np.unique(np.concatenate([folded, b[np.isin(a, folded)], a[np.isin(b, folded)]]))
+        tet, _ = embedding.locate(cage.V, cage.T, rest_surface[np.unique(counter.F[tris])])
+        tet = np.unique(tet[tet >= 0])
+        k_tet[tet] = np.minimum(k_tet[tet], 1.0 + (state.k - 1.0) * 0.75 ** r)
+        n = len(state.history)
+        t0 = time.perf_counter()
+        fit, stats, raw = match(W @ state.U, n)
+        t1 = time.perf_counter()
+        stage = state.stage
+        tmpl = est.template(cage, fit * cfg.lambda_fit, cfg, stage, k_tet=np.minimum(k_tet, stage.k))
+        res = algorithm2(tmpl.round, tmpl.initial_x(state.U), solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0)
+        t2 = time.perf_counter()
+        new = ICPState(U=tmpl.U(res.x), scale=float(res.x[tmpl.layout.names["s"]][0]), k=stage.k,
+                       lambda_r=stage.lambda_r)
+        entry = _iteration_entry(n, est, new, cage, fit.value(new.U.ravel()), stats, t2 - t0, res)
+        deformed = W @ new.U
+        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
+        entry["surface_folds"] = counter.count(deformed)
+        entry["fold_repair"] = r
+        entry["fold_repair_tets"] = int(np.isfinite(k_tet).sum())
+        state.U, state.scale = new.U, new.scale
+        state.certificate, state.last_match = est.certificate(res), raw
+        state.solver_certified = entry.get("certified")
+        state.timings["matching"] += t1 - t0
+        state.timings["solve"] += t2 - t1
+        state.history.append(entry)
+        if progress is not None:
+            progress(entry)
+    return state

@@ -23,20 +23,37 @@ from ..errors import ConfigError
 SPACES = ("none", "bi", "bsi", "bcd", "eqc")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Space:
-    """A space name and its bound k ≥ 1 (ignored by ``none``)."""
+    """A space name and its bound k ≥ 1 (ignored by ``none``); ``k_tet (m,)``, for bi and bsi,
+    tightens the bound of each tet j to min(k, k_tet[j]) (each ≥ 1, inf for k)."""
 
     name: str = "none"
     k: float = 2.0
     min_scale: float = 1e-4
     tau_floor: float = -1.0
+    k_tet: np.ndarray | None = None
 
     def __post_init__(self):
         if self.name not in SPACES:
             raise ConfigError(f"unknown space {self.name!r}; choose one of {', '.join(SPACES)}")
         if self.name != "none" and not (np.isfinite(self.k) and self.k >= 1.0):
             raise ConfigError(f"space {self.name}: k must be a number ≥ 1, got {self.k}")
+        if self.k_tet is not None:
+            if self.name not in ("bi", "bsi"):
+                raise ConfigError(f"space {self.name}: per-tet bounds are for bi and bsi")
+            kt = np.asarray(self.k_tet, dtype=float)
+            if not np.all(kt >= 1.0):   # inf: the global k
+                raise ConfigError(f"space {self.name}: per-tet bounds must be numbers ≥ 1")
+
+    def bounds(self, m: int) -> np.ndarray:
+        """The bound of each of ``m`` tets: ``(m,)``."""
+        if self.k_tet is None:
+            return np.full(m, float(self.k))
+        kt = np.asarray(self.k_tet, dtype=float)
+        if kt.shape != (m,):
+            raise ConfigError(f"space {self.name}: {kt.shape[0]} per-tet bounds for {m} tets")
+        return np.minimum(kt, float(self.k))
 
 
 class Layout:
@@ -82,11 +99,13 @@ def space_bounds(space: Space, layout: Layout, m: int) -> BoundSpec | None:
     if space.name == "none":
         return None
     if space.name == "bi":
-        return BoundSpec([], k * one, [], one / k, [])
+        kj = space.bounds(m)
+        return BoundSpec([], kj, [], one / kj, [])
     if space.name == "bsi":
+        kj = space.bounds(m)
         s = layout.add("s", 1).start
         col = np.full(m, s)
-        return BoundSpec([(col, k * one)], 0 * one, [(col, one / k)], 0 * one,
+        return BoundSpec([(col, kj)], 0 * one, [(col, one / kj)], 0 * one,
                          [(np.array([s]), np.array([-1.0]), np.array([-space.min_scale]))])
     if space.name in ("bcd", "eqc"):
         g = layout.add("gamma", m)

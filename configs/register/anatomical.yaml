@@ -16,3 +16,4 @@ k_max: 3.5
 delta: 0.1
 lambda_fit: 1.0
 lambda_smooth: 1.0e-6
+fold_repair: 0                # the cusps' folds cost fit to repair (docs/guarantee.md)
