@@ -147,11 +147,12 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
 
     A fold is a crease of S made sharper (mesh.folds), which a bounded injective map may do.
     Round r = 1 … ``cfg.fold_repair`` tightens the bound of the tets T_f that hold a vertex of
-    a folded triangle or of its edge-neighbours, and of the tets sharing a vertex with those,
-    to k_j = 1 + (k − 1)/2^r (kept once tightened), and takes the step again from the current
-    map with the current correspondences. As k_j → 1 those tets move by one similarity, which
-    keeps every dihedral angle among them, so the folds in T_f go. The rounds are iterations
-    of the history (``"fold_repair": r``); the bound of every other tet is unchanged.
+    a folded triangle or of its edge-neighbours to k_j = 1 + (k − 1)·0.75^r (kept once
+    tightened) and takes the step again from the current map with the current
+    correspondences. As k_j → 1 those tets move by one similarity, which keeps every dihedral
+    angle among them, so the folds in T_f go. The rounds are iterations of the history
+    (``"fold_repair": r``); the bound of every other tet is unchanged. (Tightening the tets
+    sharing a vertex with T_f as well, 122 tets instead of 4 on jump → s005, raised gt by 3 %.)
     """
     from ..mesh import embedding
 
@@ -162,8 +163,6 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
     est = estimation(cfg.method)
     solver = est.solver(cfg)
     k_tet = np.full(cage.m, np.inf)
-    vert_tets = sp.csr_matrix((np.ones(4 * cage.m), (cage.T.ravel(), np.repeat(np.arange(cage.m), 4))),
-                              shape=(cage.n, cage.m))
     for r in range(1, cfg.fold_repair + 1):
         folded = np.flatnonzero(folds.folded(W @ state.U, counter.F, counter.pairs) & ~counter.rest)
         if len(folded) == 0:
