@@ -352,7 +352,12 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
                         keep_on_interrupt=keep_on_interrupt, state=state,
                         stop=len(state.history) + cfg.fine_iterations)
     if state.interrupted is None:
-        state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)
+        try:   # each round replaces the state only once complete
+            state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)
+        except KeyboardInterrupt:
+            if not keep_on_interrupt:
+                raise
+            state.interrupted = len(state.history)
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]
