@@ -1,7 +1,10 @@
 """A cage that fills a watertight surface S and contains every one of its vertices.
 
 On a regular grid of cell size h, the kept cells are those whose centre lies inside S
-(ray-cast occupancy) and those that hold a vertex of S. Each kept cell is split into its six
+(ray-cast occupancy), those that hold a vertex of S and those an edge of S crosses, with the
+cells that join two of the latter through faces, so that the cage is a 3-manifold along S
+(no surface triangle spans two cells that touch only at an edge or a corner, where the map
+could hinge). Each kept cell is split into its six
 Kuhn tets (mesh.generate's split: the mesh is conforming and positively oriented). Every
 vertex of S lies in the cell it was binned into, so the cage contains all of them by
 construction (mesh.embedding.locate checks it). Two parts of S closer than about one cell
@@ -66,8 +69,8 @@ def inside(V: np.ndarray, F: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def solid_cells(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> GridCells:
-    """The grid cells of the solid cage of the watertight ``V (n_S, 3)``, ``F (f, 3)``: those
-    whose centre is inside S or that hold a vertex of S, about ``target_tets``/6 of them."""
+    """The grid cells of the solid cage of the watertight ``V (n_S, 3)``, ``F (f, 3)`` (module
+    docstring), about ``target_tets``/6 of them."""
     import open3d as o3d
 
     V, F = _check_surface(V, F)
@@ -96,8 +99,8 @@ def solid_cells(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> GridCe
 
 
 def solid_cage(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> tuple[np.ndarray, np.ndarray]:
-    """Tets ``CV (n, 3)``, ``CT (m, 4)`` of the grid cells inside the watertight surface
-    ``V (n_S, 3)``, ``F (f, 3)`` or holding one of its vertices (module docstring).
+    """Tets ``CV (n, 3)``, ``CT (m, 4)`` of the solid cage's grid cells (:func:`solid_cells`)
+    of the watertight surface ``V (n_S, 3)``, ``F (f, 3)``.
 
     Parameters
     ----------

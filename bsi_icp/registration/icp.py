@@ -151,8 +151,8 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
     tightened) and takes the step again from the current map with the current
     correspondences. As k_j → 1 those tets move by one similarity, which keeps every dihedral
     angle among them, so the folds in T_f go. The rounds are iterations of the history
-    (``"fold_repair": r``); the bound of every other tet is unchanged. (Tightening the tets
-    sharing a vertex with T_f as well, 122 tets instead of 4 on jump → s005, raised gt by 3 %.)
+    (``"fold_repair": r``); the bound of every other tet is unchanged (docs/guarantee.md,
+    "Fold repair", has the measurements).
     """
     from ..mesh import embedding
 
