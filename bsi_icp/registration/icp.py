@@ -110,18 +110,25 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
         deformed = W @ new.U
         entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
         entry["surface_folds"] = fold_counter.count(deformed)
-    state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
-    state.certificate, state.last_match = certificate, raw
-    state.solver_certified = entry.get("certified")
-    state.timings["matching"] += t1 - t0
-    state.timings["solve"] += t2 - t1
-    state.history.append(entry)
-    if progress is not None:
-        progress(entry)
+    _commit(state, new, certificate, raw, entry, t1 - t0, t2 - t1, progress)
     converged = (prev_fit is not None and est.at_end_of_schedule(cfg, state.stage)
                  and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300))
     # duals carry over: the cones change little between iterations
     return converged, fit_value, res.solver_state
+
+
+def _commit(state: ICPState, new: ICPState, certificate: dict, raw, entry: dict, matching_s: float,
+            solve_s: float, progress) -> None:
+    """Replace ``state``'s map and stage by ``new``'s and record the step, in one go (an
+    interrupt before it keeps the last step)."""
+    state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
+    state.certificate, state.last_match = certificate, raw
+    state.solver_certified = entry.get("certified")
+    state.timings["matching"] += matching_s
+    state.timings["solve"] += solve_s
+    state.history.append(entry)
+    if progress is not None:
+        progress(entry)
 
 
 def _iteration_entry(n, est: Estimation, state: ICPState, cage, fit_value, stats, seconds, res) -> dict:
@@ -187,12 +194,5 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
         entry["surface_folds"] = counter.count(deformed)
         entry["fold_repair"] = r
         entry["fold_repair_tets"] = int(np.isfinite(k_tet).sum())
-        state.U, state.scale = new.U, new.scale
-        state.certificate, state.last_match = est.certificate(res), raw
-        state.solver_certified = entry.get("certified")
-        state.timings["matching"] += t1 - t0
-        state.timings["solve"] += t2 - t1
-        state.history.append(entry)
-        if progress is not None:
-            progress(entry)
+        _commit(state, new, est.certificate(res), raw, entry, t1 - t0, t2 - t1, progress)
     return state
