@@ -30,7 +30,7 @@ class RegistrationConfig(StrictModel):
     cage_margin: float = Field(0.02, gt=0, le=1.0)
     cage_levels: int = Field(2, ge=1, le=2, description="2: coarse to fine. A grid cage (solid, voxel enclosing) "
                              "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
-                             "cells (the grid of twice the cell size, about an eighth of the tets), each fine tet inside "
+                             "cells (the grid of twice the cell size, about a fifth of the tets), each fine tet inside "
                              "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
     fine_iterations: int = Field(10, ge=1, description="iterations on the fine cage when cage_levels is 2")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
