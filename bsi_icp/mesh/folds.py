@@ -63,8 +63,12 @@ class FoldCounter:
         self.pairs = edge_neighbours(self.F)
         self.rest = folded(V0, self.F, self.pairs)
 
+    def new_folds(self, V1: np.ndarray) -> np.ndarray:
+        """Mask ``(f,)`` of the triangles folded on V1 and not on V0."""
+        return folded(V1, self.F, self.pairs) & ~self.rest
+
     def count(self, V1: np.ndarray) -> int:
-        return int((folded(V1, self.F, self.pairs) & ~self.rest).sum())
+        return int(self.new_folds(V1).sum())
 
 
 def new_folds(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -40,32 +40,21 @@ def _edge_cells(V: np.ndarray, E: np.ndarray, lo: np.ndarray, h: float) -> np.nd
     return np.concatenate([c, box])
 
 
-def _kept_cells(V, scene, origin, lo0, hi0, h, E=None):
+def _kept_cells(V, scene, origin, lo0, hi0, h, E):
     import open3d as o3d
 
     lo, n = _grid(lo0 - h, hi0 + h, h)
     if np.prod(n) > 4e6:
         return None
     idx = np.floor((V - lo) / h).astype(np.int64)
-    if E is not None:   # the cells S passes through, face-connected, so the cage is a 3-manifold about S
-        idx = np.concatenate([idx, _edge_cells(V, E, lo, h)])
+    # the cells S passes through, face-connected, so the cage is a 3-manifold about S
+    idx = np.concatenate([idx, _edge_cells(V, E, lo, h)])
     flat = np.ravel_multi_index(idx.T, tuple(n))
     gi, gj, gk = np.meshgrid(*(np.arange(x) for x in n), indexing="ij")
     centres = lo + (np.c_[gi.ravel(), gj.ravel(), gk.ravel()] + 0.5) * h
     occ = scene.compute_occupancy(o3d.core.Tensor((centres - origin).astype(np.float32))).numpy() > 0.5
     occ[flat] = True
     return np.argwhere(occ.reshape(tuple(n))), lo, n
-
-
-def inside(V: np.ndarray, F: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """``(len(P),)`` bool: the points ``P (p, 3)`` inside the watertight surface ``V, F``
-    (open3d's ray-cast occupancy, in float32 about the surface's centroid)."""
-    import open3d as o3d
-
-    origin = V.mean(axis=0)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor((V - origin).astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
-    return scene.compute_occupancy(o3d.core.Tensor((np.asarray(P) - origin).astype(np.float32))).numpy() > 0.5
 
 
 def solid_cells(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> GridCells:

@@ -64,16 +64,24 @@ def _surface(x, role: str):
     raise InputError(f"{role}: expected a path, a Surface or a (V, F) tuple, got {type(x).__name__}")
 
 
-def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
-    """(CV, CT, kind) for ``cfg.cage``. "auto" takes the solid cage for a watertight source
-    (an articulated body: grid cells inside the body or holding a vertex, so limbs move apart
-    and every vertex is in a tet) and the enclosing one for an open surface."""
+def _cage_kind(SF: np.ndarray, cfg: RegistrationConfig) -> str:
+    """``cfg.cage`` with "auto" resolved: the solid cage for a watertight source (an articulated
+    body: grid cells inside the body or holding a vertex, so limbs move apart and every vertex
+    is in a tet), the enclosing one for an open surface."""
+    from ..mesh.cage import boundary_edges
+
+    if cfg.cage != "auto":
+        return cfg.cage
+    return "solid" if boundary_edges(SF) == 0 else "enclosing"
+
+
+def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig, kind: str | None = None):
+    """(CV, CT, kind) for ``kind`` (default: :func:`_cage_kind`); a failed solid or interior
+    cage under "auto" falls back to the enclosing one."""
     from ..mesh import cage as cage_mod
     from ..mesh.solid_cage import solid_cage
 
-    kind = cfg.cage
-    if kind == "auto":
-        kind = "solid" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
+    kind = kind or _cage_kind(SF, cfg)
     try:
         if kind == "solid":
             return (*solid_cage(SV, SF, target_tets=cfg.cage_tets), kind)
@@ -97,25 +105,22 @@ def _build_cage_levels(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
     from ..mesh import cage as cage_mod
     from ..mesh.solid_cage import solid_cells
 
-    kind = cfg.cage
-    if kind == "auto":
-        kind = "solid" if cage_mod.boundary_edges(SF) == 0 else "enclosing"
+    kind = _cage_kind(SF, cfg)
     cells = None
-    try:
-        if kind == "solid":
+    if kind == "solid":
+        try:
             cells = solid_cells(SV, SF, target_tets=cfg.cage_tets)
-    except MeshError as exc:
-        if cfg.cage != "auto":
-            raise
-        warnings.warn(f"{kind} cage failed ({exc}); using the enclosing cage")
-        kind = "enclosing"
+        except MeshError as exc:
+            if cfg.cage != "auto":
+                raise
+            warnings.warn(f"solid cage failed ({exc}); using the enclosing cage")
+            kind = "enclosing"
     if kind == "enclosing" and (cfg.cage_method or "voxel") == "voxel":
         cells = cage_mod.voxel_enclosing_cells(SV, SF, cfg.cage_tets, cfg.cage_margin)
     if cells is None:
-        CV, CT, kind = _build_cage(SV, SF, cfg.model_copy(update={"cage_tets": max(50, cfg.cage_tets // 8)}))
-        return CV, CT, kind, None
-    CV, CT = cells.parents().tets()
-    return CV, CT, kind, cells.tets()
+        coarse = cfg.model_copy(update={"cage_tets": max(50, cfg.cage_tets // 8)})
+        return (*_build_cage(SV, SF, coarse, kind), None)
+    return (*cells.parents().tets(), kind, cells.tets())
 
 
 def _barycentric_rows(CV: np.ndarray, CT: np.ndarray, P: np.ndarray) -> sp.csr_matrix:

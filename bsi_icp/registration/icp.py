@@ -163,15 +163,17 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
     """
     from ..mesh import embedding
 
-    if cfg.method != "bsi" or cfg.fold_repair == 0 or not state.history:
-        return state
+    if cfg.method != "bsi" or cfg.fold_repair == 0 or not (state.history and state.history[-1].get("surface_folds")):
+        return state   # nothing to repair
     counter = folds.FoldCounter(rest_surface, surface_faces)
     a, b = counter.pairs
     est = estimation(cfg.method)
     solver = est.solver(cfg)
-    k_tet = np.full(cage.m, np.inf)
+    k_tet = np.full(cage.m, np.inf)   # inf: the global k
+    surf = W @ state.U
+    mask = counter.new_folds(surf)
     for r in range(1, cfg.fold_repair + 1):
-        folded = np.flatnonzero(folds.folded(W @ state.U, counter.F, counter.pairs) & ~counter.rest)
+        folded = np.flatnonzero(mask)
         if len(folded) == 0:
             break
         tris = np.unique(np.concatenate([folded, b[np.isin(a, folded)], a[np.isin(b, folded)]]))
@@ -180,18 +182,19 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
         k_tet[tet] = np.minimum(k_tet[tet], 1.0 + (state.k - 1.0) * 0.75 ** r)
         n = len(state.history)
         t0 = time.perf_counter()
-        fit, stats, raw = match(W @ state.U, n)
+        fit, stats, raw = match(surf, n)
         t1 = time.perf_counter()
         stage = state.stage
-        tmpl = est.template(cage, fit * cfg.lambda_fit, cfg, stage, k_tet=np.minimum(k_tet, stage.k))
+        tmpl = est.template(cage, fit * cfg.lambda_fit, cfg, stage, k_tet=k_tet)
         res = algorithm2(tmpl.round, tmpl.initial_x(state.U), solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0)
         t2 = time.perf_counter()
         new = ICPState(U=tmpl.U(res.x), scale=float(res.x[tmpl.layout.names["s"]][0]), k=stage.k,
                        lambda_r=stage.lambda_r)
         entry = _iteration_entry(n, est, new, cage, fit.value(new.U.ravel()), stats, t2 - t0, res)
-        deformed = W @ new.U
-        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
-        entry["surface_folds"] = counter.count(deformed)
+        surf = W @ new.U
+        mask = counter.new_folds(surf)
+        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, surf, surface_faces).sum())
+        entry["surface_folds"] = int(mask.sum())
         entry["fold_repair"] = r
         entry["fold_repair_tets"] = int(np.isfinite(k_tet).sum())
         _commit(state, new, est.certificate(res), raw, entry, t1 - t0, t2 - t1, progress)
