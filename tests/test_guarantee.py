@@ -254,3 +254,48 @@ def test_fold_repair_removes_the_folds_of_a_body_registration():
     assert res.metrics["scaled_isometric_max"] <= cfg["k_max"] * (1 + 1e-6)
     off = dict(cfg, fold_repair=0)
     assert register(data / "jump_source.obj", data / "jump_target_s005.obj", off).metrics["surface_folds"] > 0
+
+
+def _folded_written(V, F):
+    """Triangles whose unit normal has n_t · Σ n_u ≤ 0 over its edge-neighbours, computed here
+    from the arrays alone (not by bsi_icp.mesh.folds)."""
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    edges = {}
+    for t, f in enumerate(F.tolist()):
+        for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+            edges.setdefault((min(a, b), max(a, b)), []).append(t)
+    S = np.zeros_like(N)
+    for ts in edges.values():
+        for i in ts:
+            for j in ts:
+                if i != j:
+                    S[i] += N[j]
+    return np.einsum("ij,ij->i", N, S) <= 0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[2] / "shared" / "data" / "teeth").exists(),
+                    reason="shared data absent")
+def test_anatomical_preset_leaves_no_fold_on_teeth(tmp_path):
+    """configs/register/anatomical.yaml on teeth j02 → j01 (the pair with the most folds): the
+    written deformed crown has no new fold, recomputed from the files, at fit RMS ≤ 1 %; the old
+    preset's light aaap term without fold repair folds it (the measure binds)."""
+    import trimesh
+    import yaml
+
+    from bsi_icp.registration.api import register
+
+    root = Path(__file__).resolve().parents[1]
+    data = root.parent / "shared" / "data" / "teeth"
+    cfg = yaml.safe_load((root / "configs" / "register" / "anatomical.yaml").read_text())
+    src, tgt = data / "j02.off", data / "j01.off"
+    register(src, tgt, cfg).save(tmp_path / "out")
+    S = trimesh.load(src, process=False)
+    D = trimesh.load(tmp_path / "out" / "j02_deformed.off", process=False)
+    F = np.asarray(S.faces)
+    new = _folded_written(np.asarray(D.vertices), F) & ~_folded_written(np.asarray(S.vertices), F)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert new.sum() == 0 and m["certified"] and m["fit_rms"] <= 0.01
+    old = register(src, tgt, dict(cfg, lambda_smooth=1e-6, fold_repair=0))
+    assert old.metrics["surface_folds"] > 0
