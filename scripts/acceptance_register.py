@@ -4,7 +4,7 @@ For each case: register with bsi-ICP and the baseline, write the outputs, then r
 written cage files and recompute flips and the max scaled isometric distortion (with the
 scale stored in metrics.json), so the guarantee is checked on what was written.
 
-    python scripts/acceptance_register.py [--cases human,jump,teeth] [--out out/acceptance]
+    python scripts/acceptance_register.py [--cases human,jump,jump-nolm,camel,teeth] [--out out/acceptance]
         [--methods bsi,baseline] [--set key=value ...]
 
 Prints one table (markdown) and writes OUT/acceptance.json.
@@ -50,6 +50,10 @@ def cases(which):
         for tag in ("d03", "s005"):
             out.append((f"jump {tag} no landmarks", h / "jump_source.obj", h / f"jump_target_{tag}.obj",
                         JUMP, None, "same-connectivity"))
+    if "camel" in which:   # frames of one gallop, in one coordinate frame; the register defaults
+        c = DATA / "camel"
+        for a, b in (("01", "03"), ("01", "06"), ("06", "01")):
+            out.append((f"camel {a}->{b}", c / f"camel-gallop-{a}.off", c / f"camel-gallop-{b}.off", BODY, None, None))
     if "teeth" in which:
         for a, b in (("a10", "a13"), ("j01", "j02"), ("x03", "x04")):
             for s, d in ((a, b), (b, a)):
@@ -102,15 +106,18 @@ def main():
                    **{k: res.metrics.get(k) for k in ("gt_mean", "gt_initial_mean", "fit_rms", "scaled_isometric_max",
                                                       "isometric_max", "flipped", "surface_folds", "coverage", "self_intersections_new", "certified", "k_final",
                                                       "cage_tets", "iterations")},
+                   "start": (res.metrics.get("alignment_hypotheses") or {}).get("chosen", res.metrics.get("alignment_method")),
+                   "auto_landmarks": (res.metrics.get("auto_correspondences") or {}).get("landmarks"),
                    "timings": res.timings, **check_written(folder)}
             rows.append(row)
             print(json.dumps(row), flush=True)
             (args.out / "acceptance.json").write_text(json.dumps(rows, indent=2))
-    print("\n| case | method | gt mean (initial) | fit RMS | max scaled dist (written) | flips (written) | surface folds | coverage | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| case | method | start | auto landmarks | gt mean (initial) | fit RMS | max scaled dist (written) "
+          "| flips (written) | surface folds | coverage | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         gt = f"{r['gt_mean']:.4f} ({r['gt_initial_mean']:.4f})" if r["gt_mean"] is not None else "-"
-        print(f"| {r['case']} | {r['method']} | {gt} | {r['fit_rms']:.4f} | {r['written_max_scaled']:.4f} | "
+        print(f"| {r['case']} | {r['method']} | {r['start']} | {r['auto_landmarks'] or '-'} | {gt} | {r['fit_rms']:.4f} | {r['written_max_scaled']:.4f} | "
               f"{r['written_flips']} | {r['surface_folds']} | {r['coverage']} | {r['seconds']:.0f} |")
     return 0
 

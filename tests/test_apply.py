@@ -245,9 +245,10 @@ def test_per_vertex_maps_are_recomputed_from_the_written_files(saved):
     for name in ("s_deformed_maps.ply", "s_deformed_maps.vtu"):
         m = meshio.read(out / name)
         np.testing.assert_array_equal(m.points, D)
-        # register measures against the target rounded to 2^-30 of the diagonal (unit-free frame)
+        # register measures against the target rounded to 2^-30 of the diagonal (unit-free frame),
+        # and open3d picks the closest face in float32: near a tie of two faces, either may win
         np.testing.assert_allclose(m.point_data["distance"], SurfaceIndex(T.V, T.F).query(D).dist,
-                                   rtol=0, atol=2e-9 * np.linalg.norm(np.ptp(T.V, axis=0)))
+                                   rtol=0, atol=2e-7 * np.linalg.norm(np.ptp(T.V, axis=0)))
         assert m.point_data["distance"].max() > 0
     rest, dfm = meshio.read(out / "cage_rest.vtu"), meshio.read(out / "cage_deformed.vtu")
     CT = rest.cells_dict["tetra"]

@@ -23,6 +23,10 @@ def register_cmd(
     iterations: Optional[int] = typer.Option(None, help="ICP iterations"),
     solver: Optional[str] = typer.Option(None, help="active (default) | ipm | clarabel | admm | cvxpy[:SOLVER]"),
     landmarks: Optional[Path] = typer.Option(None, help="landmark pairs file: 'source_vertex target_vertex' per line"),
+    auto_correspondences: Optional[bool] = typer.Option(
+        None, "--auto-correspondences/--no-auto-correspondences",
+        help="without --landmarks: matches of an intrinsic functional map guide the first iterations "
+             "(default: the config's)"),
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="same-connectivity or a surface file"),
     seed: Optional[int] = typer.Option(None, help="random seed"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar and no first-run compile notice"),
@@ -40,7 +44,7 @@ def register_cmd(
     overrides = {"method": method, "align": align, "cage": cage, "cage_tets": cage_tets, "k_max": k_max,
                  "cage_file": str(cage_file) if cage_file else None,
                  "iterations": iterations, "solver": solver, "seed": seed,
-                 "landmarks": str(landmarks) if landmarks else None}
+                 "landmarks": str(landmarks) if landmarks else None, "auto_correspondences": auto_correspondences}
     if config is not None:
         cfg = load_config(config, RegistrationConfig, overrides, strict=True)
     else:  # validated by register(): a bad option value is a ConfigError (one line, exit 2)
@@ -56,6 +60,11 @@ def register_cmd(
     for role, done in res.repairs.items():
         if done:
             typer.echo(f"{role} repaired for the computation (the output keeps the file's mesh): {'; '.join(done)}")
+    hyp = res.metrics.get("alignment_hypotheses")
+    if hyp and hyp["margin"] is not None and hyp["margin"] < 0.1:
+        typer.echo(f"warning: the alignment hypotheses scored within {100 * hyp['margin']:.0f} % of each other "
+                   f"(chose {hyp['chosen']}; metrics.json alignment_hypotheses); check the result, or give "
+                   f"--landmarks", err=True)
     cert = certify_saved(res, out)   # recomputed from the files written
     typer.echo(res.summary())
     typer.echo(f"outputs in {out}")

@@ -230,9 +230,13 @@ def align(S_V: np.ndarray, S_F: np.ndarray | None, T_V: np.ndarray, T_F: np.ndar
                 M = Mg
         # final polish on all vertices
         M, _ = similarity_icp(S_V, T_V, M, iters=polish_iters)
+    return alignment_of(M, method, S_V, S_F, T_V, T_F, target_index)
+
+
+def alignment_of(M: np.ndarray, method: str, S_V, S_F, T_V, T_F, target_index: SurfaceIndex | None = None) -> Alignment:
+    """The :class:`Alignment` of a given similarity ``M (4, 4)``, measured like :func:`align`'s."""
     s = float(np.cbrt(np.linalg.det(M[:3, :3])))
-    R = closest_rotation(M[:3, :3][None] / s)[0]
-    M = _similarity(s, R, M[:3, 3])
+    M = _similarity(s, closest_rotation(M[:3, :3][None] / s)[0], M[:3, 3])
     rmse, fit, rel = symmetric_fit(M, S_V, S_F, T_V, T_F, target_index)
     return Alignment(M, s, rmse, fit, method, rel)
 

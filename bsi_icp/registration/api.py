@@ -213,6 +213,40 @@ def _file_landmarks(lm, path, S, mf):
     return Landmarks(src, lm.target, lm.target_vertex)
 
 
+def _auto_landmarks(pmap):
+    """The PointMap's consistent anchors as landmarks, each to its matched target vertex."""
+    from .correspondences import Landmarks
+
+    if len(pmap.landmarks) < 3:
+        return None
+    src = pmap.landmarks
+    return Landmarks(src, pmap.target_point[src], pmap.target_vertex[src])
+
+
+def _rank_alignments(al, S, auto_lm, cfg: RegistrationConfig, matcher):
+    """Rank identity, ``al`` and (with automatic landmarks) their least-squares similarity by a
+    short bounded run each (registration.hypotheses): 4 iterations, k ≤ 1.3, a ~1 000-tet
+    enclosing cage."""
+    from . import hypotheses
+
+    cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis(al.method, al.matrix)]
+    if auto_lm is not None:
+        cands.append(hypotheses.Hypothesis("matches", hypotheses.matches_similarity(S.V[auto_lm.source],
+                                                                                    auto_lm.target)))
+    short = cfg.model_copy(update={"method": "bsi", "iterations": 4, "k_max": min(cfg.k_max, 1.3), "delta": 0.1,
+                                   "cage": "enclosing", "cage_levels": 1, "cage_tets": min(cfg.cage_tets, 1000),
+                                   "fold_repair": 0, "extrapolate": False})
+
+    def short_run(M):
+        SVh = _apply(M, S.V)
+        CV, CT, kind = _build_cage(SVh, S.F, short)
+        cage = TetMesh(CV, CT)
+        W = _embed(cage.V, cage.T, SVh, short, kind)
+        return run_icp(cage, W, matcher(W), short).history[-1]["fit_energy"]
+
+    return hypotheses.rank(cands, short_run, metrics.bbox_diagonal(S.V))
+
+
 def register(source, target, config=None, ground_truth=None, seed: int | None = None,
              progress: bool | Callable[[dict], None] = False, keep_on_interrupt: bool = False) -> RegistrationResult:
     """Register ``source`` S onto ``target`` T by a cage map Φ (paper §6.2).
@@ -293,8 +327,42 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     TF = T.F if len(T.F) else None
     scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
 
+    pmap = None
+    if cfg.auto_correspondences and lm is None and TF is not None:
+        from ..mesh import fmap
+
+        t0 = time.perf_counter()
+        pmap = fmap.intrinsic_map(S.V, S.F, T.V, TF, vertices=cfg.auto_vertices, anchors=cfg.auto_landmarks)
+        lm = _auto_landmarks(pmap)
+        timings["correspondences"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;
+    # one common time grid, so that the two signatures are comparable
+    hS, hT = hks_mod.hks_pair(S.V, S.F, T.V, TF, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
+    timings["hks"] = time.perf_counter() - t0
+
+    opts = corr_mod.CorrespondenceOptions(
+        hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
+        normalize=True, landmarks=lm, landmark_weight=cfg.landmark_weight / max(len(lm), 1) if lm else 0.0,
+        landmark_decay=cfg.landmark_decay)
+    diag = metrics.bbox_diagonal(T.V)
+
+    def matcher(W):
+        def match(surf: np.ndarray, n: int):
+            # f_fit is a mean over each direction's pairs, in units of the target's diagonal
+            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
+            return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
+
+        return match
+
     t0 = time.perf_counter()
     al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
+    ranking = None
+    if cfg.align_hypotheses and cfg.align != "none" and not cfg.cage_file:
+        ranking = _rank_alignments(al, S, lm if pmap is not None else None, cfg, matcher)
+        if ranking.best.name != cfg.align:
+            al = align_mod.alignment_of(ranking.best.matrix, ranking.best.name, S.V, S.F, T.V, T.F, scene)
     SV = _apply(al.matrix, S.V)
     timings["align"] = time.perf_counter() - t0
 
@@ -323,25 +391,6 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             fine = TetMesh(FV, FT)
             W_fine = refine.refined_embedding(W, FV, FT, SV)
     timings["cage"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    # one common time grid, so that the two signatures are comparable
-    hS, hT = hks_mod.hks_pair(SV, S.F, T.V, T.F if len(T.F) else None, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
-    timings["hks"] = time.perf_counter() - t0
-
-    opts = corr_mod.CorrespondenceOptions(
-        hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
-        normalize=True, landmarks=lm, landmark_weight=cfg.landmark_weight / max(len(lm), 1) if lm else 0.0,
-        landmark_decay=cfg.landmark_decay)
-    diag = metrics.bbox_diagonal(T.V)
-
-    def matcher(W):
-        def match(surf: np.ndarray, n: int):
-            # f_fit is a mean over each direction's pairs, in units of the target's diagonal
-            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
-            return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
-
-        return match
 
     bar = _progress(progress, cfg)
     coarse_tets = None
@@ -406,6 +455,11 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["coarse_cage_tets"] = coarse_tets
     summary["cage_kind"] = cage_kind
     summary["certificate"] = state.certificate
+    summary["alignment_method"] = al.method
+    summary["alignment_hypotheses"] = ranking.summary() if ranking is not None else None
+    summary["auto_correspondences"] = None if pmap is None else {
+        "landmarks": 0 if lm is None else int(len(lm)), "confident_fraction": float(np.mean(pmap.confidence >= 0.5)),
+        "orientation_kept": float(pmap.orientation_kept), "seconds": float(pmap.seconds)}
     if gt is not None:
         s_in = _file_of(S_in).V
         summary.update(metrics.ground_truth_error(deformed_in, gt))
@@ -418,6 +472,12 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     corr_arrays = {k: getattr(last, k) for k in ("fwd_src", "fwd_pts", "fwd_w", "bwd_tgt", "bwd_pts",
                                                  "bwd_corners", "bwd_bary", "bwd_w", "lm_src", "lm_pts", "lm_w")} \
         if last is not None else {}
+    # per vertex of the source file: the final distance to T and the automatic map's confidence
+    corr_arrays["vertex_match_distance"] = per_vertex["distance"]
+    if pmap is not None:
+        to_surface = _file_of(S).to_surface
+        conf = np.where(to_surface >= 0, pmap.confidence[np.maximum(to_surface, 0)], np.nan)
+        corr_arrays["vertex_confidence"] = conf
     for k in ("fwd_pts", "bwd_pts", "lm_pts"):   # points; the rest are indices and weights
         if corr_arrays.get(k) is not None:
             corr_arrays[k] = np.asarray(corr_arrays[k]) * d + c

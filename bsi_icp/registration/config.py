@@ -19,6 +19,9 @@ class RegistrationConfig(StrictModel):
     method: Literal["bsi", "baseline"] = "bsi"
     # --- pre-processing
     align: Literal["none", "similarity", "global"] = "similarity"
+    align_hypotheses: bool = Field(True, description="rank the identity, the align method's similarity and (with "
+                                   "automatic correspondences) the matches' similarity by a short bounded run each "
+                                   "and start from the best (registration.hypotheses); off with align: none")
     cage: Literal["auto", "solid", "enclosing", "interior"] = Field(
         "auto", description="auto: solid for a watertight source (articulated bodies), else enclosing")
     cage_tets: int = Field(16000, ge=50, le=500_000, description="tets of the (finest) cage")
@@ -59,6 +62,14 @@ class RegistrationConfig(StrictModel):
     landmarks: Optional[str] = None
     landmark_weight: float = Field(1.0, ge=0)
     landmark_decay: float = Field(0.9, gt=0, le=1.0, description="weight factor per iteration")
+    auto_correspondences: bool = Field(True, description="without a landmark file, for a mesh target: the "
+                                       "geodesically consistent matches of an intrinsic functional map (mesh.fmap) "
+                                       "guide the first iterations as landmarks (fading like a file's) and give an "
+                                       "alignment hypothesis")
+    auto_landmarks: int = Field(200, ge=3, description="anchors of the automatic map's geodesic test (farthest "
+                                "point sampling); the consistent ones become the landmarks")
+    auto_vertices: int = Field(1500, ge=100, description="the automatic map runs on copies of S and T decimated "
+                               "to about this many vertices")
     # --- solver
     solver: str = "active"
     seed: int = Field(0, ge=0, le=2**32 - 1)

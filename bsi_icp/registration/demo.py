@@ -19,10 +19,12 @@ from ..mesh.shapes import limb_pair
 
 METHODS = ("bsi", "baseline")
 
-# common parameters (the pair shares a frame: no alignment stage), then each method's schedule:
+# common parameters (the pair shares a frame: no alignment stage, and closest points find the
+# bent part without automatic correspondences), then each method's schedule:
 # k reaches k_max after 8 iterations, λ_r its floor after 23 (0.1/1.5^23 < 1e-5). At the
 # default floor 5e-4 the ARAP term keeps the far part of the limb from turning (docs/registration.md)
-DEMO_CONFIG = {"align": "none", "cage": "solid", "cage_tets": 1000, "cage_levels": 1, "iterations": 30, "rounds": 1,
+DEMO_CONFIG = {"align": "none", "auto_correspondences": False, "cage": "solid", "cage_tets": 1000, "cage_levels": 1,
+               "iterations": 30, "rounds": 1,
                "lambda_smooth": 1e-4, "hks_eigenpairs": 50,
                "k_max": 1.8, "delta": 0.1,
                "lambda_r_max": 0.1, "lambda_r_min": 1e-5, "delta_r": 1.5}

@@ -19,3 +19,4 @@ delta: 0.1
 lambda_fit: 1.0
 lambda_smooth: 1.0e-4
 fold_repair: 4
+auto_correspondences: false   # the teeth numbers of docs/guarantee.md are measured without them

@@ -1,0 +1,110 @@
+"""Alignment hypotheses, judged by a short bounded non-rigid run instead of by rigid fit alone.
+
+A rigid fit cannot tell an articulated pose from a flipped one: a camel with its legs forward
+may fit its own upside-down copy more closely than itself. So each candidate similarity M_h is
+scored by what bsi-ICP makes of it: a few iterations at a small bound (k ≤ 1.3) on a coarse
+cage, from S aligned by M_h, with the run's correspondences (and automatic landmarks, whose
+residuals a wrong hypothesis cannot remove). The score is the fit energy at the end of that run
+(the same normalized f_fit as the loop's, landmarks included); the lowest wins.
+
+Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
+configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
+RANSAC against it), and ``matches``, the trimmed least-squares similarity of the automatic
+landmarks. Two candidates closer than 10° in rotation, 10 % in scale and 5 % of the diagonal in
+translation start the same bounded run in all but detail (the matches' similarity of an
+articulated pair is a little smaller than the identity, its limbs being bent): they are run once,
+and the first in candidate order stands for both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..sv.polar import closest_rotation
+from .align import umeyama
+
+
+@dataclass
+class Hypothesis:
+    """``name``, ``matrix (4, 4)`` [s R | t] source → rest-cage frame, ``score`` (the short run's
+    final fit energy; NaN until run) and ``same_as`` (the name of the candidate it duplicates)."""
+
+    name: str
+    matrix: np.ndarray
+    score: float = float("nan")
+    same_as: str | None = None
+
+
+@dataclass
+class Ranking:
+    """The hypotheses tried (in candidate order), the ``chosen`` one's index and ``margin``
+    = score(runner-up) / score(chosen) − 1 (inf with a single distinct candidate)."""
+
+    tried: list[Hypothesis] = field(default_factory=list)
+    chosen: int = 0
+    margin: float = float("inf")
+
+    @property
+    def best(self) -> Hypothesis:
+        return self.tried[self.chosen]
+
+    def summary(self) -> dict:
+        """The JSON form written into metrics.json (``alignment_hypotheses``)."""
+        return {"chosen": self.best.name, "margin": None if not np.isfinite(self.margin) else float(self.margin),
+                "tried": [{"name": h.name, "score": None if not np.isfinite(h.score) else float(h.score),
+                           "same_as": h.same_as} for h in self.tried]}
+
+
+def matches_similarity(X: np.ndarray, Y: np.ndarray, trim: float = 2.5, rounds: int = 5) -> np.ndarray:
+    """Similarity ``(4, 4)`` with Y ≈ s R X + t by least squares over matched points ``X, Y (L, 3)``,
+    refitted ``rounds`` times without the pairs whose residual exceeds ``trim`` × the median."""
+    keep = np.ones(len(X), bool)
+    M = np.eye(4)
+    for _ in range(rounds):
+        s, R, t = umeyama(X[keep], Y[keep])
+        M[:3, :3], M[:3, 3] = s * R, t
+        r = np.linalg.norm(X @ M[:3, :3].T + M[:3, 3] - Y, axis=1)
+        new = r <= trim * np.median(r) + 1e-300
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    return M
+
+
+def _close(A: np.ndarray, B: np.ndarray, diag: float) -> bool:
+    sa, sb = np.cbrt(np.linalg.det(A[:3, :3])), np.cbrt(np.linalg.det(B[:3, :3]))
+    Ra, Rb = closest_rotation(np.stack([A[:3, :3] / sa, B[:3, :3] / sb]))
+    angle = np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1.0, 1.0)))
+    return angle < 10.0 and abs(sa / sb - 1) < 0.1 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.05 * diag
+
+
+def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], float], diag: float) -> Ranking:
+    """Score each distinct candidate by ``short_run(matrix) -> fit energy`` and choose the lowest.
+
+    Parameters
+    ----------
+    candidates : the hypotheses, in order of preference on a tie
+    short_run : the short bounded run from S aligned by a (4, 4) matrix
+    diag : the diagonal the translation tolerance of duplicates refers to
+
+    Returns
+    -------
+    Ranking
+    """
+    out = Ranking(tried=list(candidates))
+    for i, h in enumerate(out.tried):
+        dup = next((g for g in out.tried[:i] if g.same_as is None and _close(g.matrix, h.matrix, diag)), None)
+        if dup is not None:
+            h.same_as, h.score = dup.name, dup.score
+        elif len(candidates) > 1:
+            h.score = float(short_run(h.matrix))
+    distinct = [i for i, h in enumerate(out.tried) if h.same_as is None]
+    if len(distinct) > 1:
+        order = sorted(distinct, key=lambda i: (out.tried[i].score, i))
+        out.chosen = order[0]
+        best, second = out.tried[order[0]].score, out.tried[order[1]].score
+        out.margin = float(second / best - 1.0) if best > 0 else float("inf")
+    return out

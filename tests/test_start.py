@@ -1,0 +1,168 @@
+"""The start of a registration: alignment hypotheses ranked by a short bounded run, and the
+automatic correspondences of an intrinsic functional map (registration.hypotheses, mesh.fmap)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bsi_icp.mesh import fmap, shapes
+from bsi_icp.registration import align as align_mod, hypotheses
+from bsi_icp.sv.polar import closest_rotation
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def _random_similarity(rng):
+    R = closest_rotation(rng.normal(size=(1, 3, 3)))[0]
+    if np.linalg.det(R) < 0:
+        R = -R
+    M = np.eye(4)
+    M[:3, :3] = rng.uniform(0.6, 1.6) * R
+    M[:3, 3] = rng.normal(size=3)
+    return M
+
+
+@pytest.mark.skipif(not (DATA / "human").exists(), reason="shared data absent")
+def test_a_random_similarity_of_a_shared_mesh_is_recovered():
+    import trimesh
+
+    m = trimesh.load(DATA / "human" / "test_source.obj", process=False)
+    V, F = np.asarray(m.vertices), np.asarray(m.faces)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        M = _random_similarity(rng)
+        TV = V @ M[:3, :3].T + M[:3, 3]
+        al = align_mod.align(V, F, TV, F)
+        err = np.linalg.norm(al.apply(V) - TV, axis=1).max() / np.linalg.norm(np.ptp(TV, axis=0))
+        assert err < 1e-3, err
+        assert abs(al.scale / np.cbrt(np.linalg.det(M[:3, :3])) - 1) < 1e-3
+
+
+def test_the_matches_similarity_ignores_wrong_matches():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 3))
+    M = _random_similarity(rng)
+    Y = X @ M[:3, :3].T + M[:3, 3]
+    Y[:30] = rng.normal(size=(30, 3)) * 3   # 15 % wrong
+    got = hypotheses.matches_similarity(X, Y)
+    assert np.abs(got - M).max() < 1e-8
+
+
+def test_ranking_runs_duplicates_once_and_reports_the_margin():
+    calls = []
+
+    def short_run(Mh):
+        calls.append(Mh)
+        return 1.0 + abs(Mh[0, 3])   # lower for the smaller x shift
+
+    A = np.eye(4)
+    B = np.eye(4)
+    B[0, 3] = 0.001                 # the same start as A
+    C = np.eye(4)
+    C[0, 3] = 0.5
+    r = hypotheses.rank([hypotheses.Hypothesis("identity", A), hypotheses.Hypothesis("similarity", B),
+                         hypotheses.Hypothesis("matches", C)], short_run, diag=1.0)
+    assert len(calls) == 2 and r.best.name == "identity" and r.tried[1].same_as == "identity"
+    assert r.margin == pytest.approx(1.5 / 1.0 - 1.0)
+    s = r.summary()
+    assert s["chosen"] == "identity" and [t["name"] for t in s["tried"]] == ["identity", "similarity", "matches"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (DATA / "camel").exists(), reason="shared data absent")
+def test_two_frames_in_one_frame_start_from_the_identity():
+    """Two frames of one gallop share a coordinate frame; the similarity fit turns the camel
+    upside down, and the short bounded runs choose the identity instead."""
+    from bsi_icp.registration.api import register
+
+    res = register(DATA / "camel" / "camel-gallop-01.off", DATA / "camel" / "camel-gallop-03.off",
+                   {"iterations": 2, "cage_levels": 1, "cage_tets": 2000, "fold_repair": 0})
+    hyp = res.metrics["alignment_hypotheses"]
+    assert hyp["chosen"] == "identity", hyp
+    sim = next(t for t in hyp["tried"] if t["name"] == "similarity")
+    assert sim["same_as"] is None and sim["score"] > hyp["tried"][0]["score"]   # a distinct, worse start
+    assert np.allclose(res.alignment, np.eye(4), atol=1e-9)
+
+
+def _knobbed_blob(seed=0, subdivisions=4):
+    """A blob with two knobs of different sizes, which breaks its end-to-end symmetry."""
+    V, F = shapes.blob(subdivisions=subdivisions, seed=seed)
+    c = V.mean(axis=0)
+    for centre, size in (((1.0, 0.5, 0.0), 0.5), ((-0.4, 0.0, 0.45), 0.25)):
+        w = np.exp(-np.sum((V - np.array(centre)) ** 2, axis=1) / 0.08)
+        V = V + size * w[:, None] * (V - c) / np.linalg.norm(V - c, axis=1, keepdims=True)
+    return V, F
+
+
+def _shuffled_bent_blob(seed=0):
+    V, F = _knobbed_blob(seed)
+    W = shapes.bend(V, curvature=0.6, twist=0.5)     # near-isometric: bending and twisting
+    perm = np.random.default_rng(seed).permutation(len(V))
+    inv = np.argsort(perm)
+    return V, F, W[perm], inv[F], inv    # target vertex inv[i] is source vertex i
+
+
+def test_intrinsic_map_finds_a_bent_copy_in_shuffled_order():
+    V, F, TV, TF, truth = _shuffled_bent_blob()
+    pm = fmap.intrinsic_map(V, F, TV, TF, vertices=1500)
+    diag = np.linalg.norm(np.ptp(TV, axis=0))
+    err = np.linalg.norm(pm.target_point - TV[truth], axis=1) / diag
+    assert pm.confidence.shape == (len(V),) and np.all((pm.confidence >= 0) & (pm.confidence <= 1))
+    assert pm.orientation_kept > 0.5 and len(pm.landmarks) >= 20
+    lm_err = err[pm.landmarks]
+    assert np.median(lm_err) < 0.05 and np.mean(lm_err > 0.1) < 0.02
+    conf = pm.confidence >= 0.5
+    assert np.mean(err[conf] > 0.1) <= np.mean(err > 0.1) + 1e-12   # confidence does not pick the wrong ones
+
+
+def test_geodesic_consistency_drops_a_group_matched_to_the_wrong_place():
+    """Anchors of one end of the blob matched to the other end disagree with the rest."""
+    V, F = _knobbed_blob(1, subdivisions=3)
+    f = np.arange(len(V))
+    end = V[:, 0] > 1.2
+    other = np.flatnonzero(V[:, 0] < -1.2)
+    from scipy.spatial import cKDTree
+
+    f[end] = other[cKDTree(V[other] * [-1, 1, 1]).query(V[end])[1]]   # mirrored onto the far end
+    anchors, iota = fmap.geodesic_consistency((V, F), (V, F), f, 120)
+    assert not np.any(end[anchors])                       # none of the wrong ones kept
+    assert np.mean(~end[anchors]) == 1.0 and len(anchors) > 0.6 * np.sum(~end[fmap.farthest_points(V, 120)])
+    assert iota[end].mean() > 5 * iota[~end].mean()
+
+
+def _partial_pair():
+    """S the knobbed blob; T its bent copy without the end x > 0.6 (an open, partial scan)."""
+    V, F = _knobbed_blob(0)
+    W = shapes.bend(V, curvature=0.6, twist=0.5)
+    keep = V[:, 0] < 0.6
+    idx = -np.ones(len(V), np.int64)
+    idx[keep] = np.arange(keep.sum())
+    return V, F, W, keep, W[keep], idx[F[keep[F].all(axis=1)]]
+
+
+def test_a_partial_target_gets_no_landmark_on_the_missing_part():
+    V, F, W, keep, TV, TF = _partial_pair()
+    pm = fmap.intrinsic_map(V, F, TV, TF, vertices=1500)
+    assert not np.any(~keep[pm.landmarks])     # nothing pulls the missing end onto the scan
+    assert pm.confidence.shape == (len(V),)
+
+
+def test_registration_onto_a_partial_target_keeps_working(tmp_path):
+    """register with the defaults (automatic correspondences on) onto the partial scan: no
+    automatic landmark is used, so the map is the one without them, certified, and the
+    per-vertex distance and confidence are written."""
+    from bsi_icp.registration.api import register
+
+    V, F, W, keep, TV, TF = _partial_pair()
+    cfg = {"cage_tets": 2000, "cage_levels": 1, "iterations": 6, "align": "none"}
+    res = register((V, F), (TV, TF), cfg)
+    res.save(tmp_path / "out")
+    assert res.metrics["certified"] and res.metrics["auto_correspondences"]["landmarks"] == 0
+    off = register((V, F), (TV, TF), dict(cfg, auto_correspondences=False))
+    np.testing.assert_array_equal(res.deformed_V, off.deformed_V)
+    z = np.load(tmp_path / "out" / "correspondences.npz")
+    assert z["vertex_match_distance"].shape == (len(V),) and z["vertex_confidence"].shape == (len(V),)
+    assert np.all(z["vertex_confidence"] == 0.0) and len(z["lm_src"]) == 0
