@@ -15,7 +15,7 @@ def register_cmd(
     method: Optional[str] = typer.Option(None, help="bsi (default) or baseline"),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML with RegistrationConfig fields"),
     align: Optional[str] = typer.Option(None, help="none | similarity | global"),
-    cage: Optional[str] = typer.Option(None, help="auto (default: solid if SOURCE is watertight, else enclosing) | solid | enclosing | interior"),
+    cage: Optional[str] = typer.Option(None, help="auto (default: solid if SOURCE is closed but for small holes, else enclosing) | solid | enclosing | interior"),
     cage_tets: Optional[int] = typer.Option(None, help="target number of cage tets"),
     cage_file: Optional[Path] = typer.Option(None, "--cage-file",
                                              help="reuse a cage (tet mesh in the source's frame, e.g. an earlier run's cage_source.vtu)"),

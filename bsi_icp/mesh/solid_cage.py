@@ -1,4 +1,4 @@
-"""A cage that fills a watertight surface S and contains every one of its vertices.
+"""A cage that fills a closed surface S and contains every one of its vertices.
 
 On a regular grid of cell size h, the kept cells are those whose centre lies inside S
 (ray-cast occupancy), those that hold a vertex of S and those an edge of S crosses, with the
@@ -7,7 +7,8 @@ cells that join two of the latter through faces, so that the cage is a 3-manifol
 could hinge). Each kept cell is split into its six
 Kuhn tets (mesh.generate's split: the mesh is conforming and positively oriented). Every
 vertex of S lies in the cell it was binned into, so the cage contains all of them by
-construction (mesh.embedding.locate checks it). Two parts of S closer than about one cell
+construction (mesh.embedding.locate checks it). A surface with only small holes (mesh.holes)
+is closed for the occupancy test alone. Two parts of S closer than about one cell
 share cells, so h sets how close two limbs may come and still move apart; h is found by
 bisection so that the tet count is within a few percent of the target.
 """
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..errors import MeshError
 from .cage import GridCells, _bisect_cell_size, _check_surface, _closed_volume, _grid, boundary_edges
+from .holes import close_small_holes
 
 
 def _edge_cells(V: np.ndarray, E: np.ndarray, lo: np.ndarray, h: float) -> np.ndarray:
@@ -63,15 +65,16 @@ def solid_cells(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> GridCe
     import open3d as o3d
 
     V, F = _check_surface(V, F)
-    nb = boundary_edges(F)
-    if nb:
-        raise MeshError(f"the surface is open ({nb} boundary edges): a solid cage needs a watertight "
-                        f"surface; use the enclosing cage instead")
+    closed = close_small_holes(V, F)   # the occupancy's copy: small holes fanned shut
+    if closed is None:
+        raise MeshError(f"the surface is open ({boundary_edges(F)} boundary edges, not only small holes): a solid "
+                        f"cage needs a closed surface; use the enclosing cage instead")
+    VC, FC = closed
     if target_tets < 6:
         raise MeshError(f"target_tets must be at least 6, got {target_tets}")
     origin = V.mean(axis=0)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor((V - origin).astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    scene.add_triangles(o3d.core.Tensor((VC - origin).astype(np.float32)), o3d.core.Tensor(FC.astype(np.uint32)))
     lo0, hi0 = V.min(axis=0), V.max(axis=0)
 
     E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
@@ -80,7 +83,7 @@ def solid_cells(V: np.ndarray, F: np.ndarray, target_tets: int = 3000) -> GridCe
         k = _kept_cells(V, scene, origin, lo0, hi0, h, E)
         return np.inf if k is None else 6 * len(k[0])
 
-    vol = abs(_closed_volume(V, F))
+    vol = abs(_closed_volume(VC, FC))
     h0 = (vol * 6 / target_tets) ** (1 / 3) if vol > 0 else float(np.linalg.norm(hi0 - lo0)) / 10
     h = _bisect_cell_size(count, target_tets, h0)
     ijk, lo, n = _kept_cells(V, scene, origin, lo0, hi0, h, E)

@@ -65,14 +65,14 @@ def _surface(x, role: str):
 
 
 def _cage_kind(SF: np.ndarray, cfg: RegistrationConfig) -> str:
-    """``cfg.cage`` with "auto" resolved: the solid cage for a watertight source (an articulated
-    body: grid cells inside the body or holding a vertex, so limbs move apart and every vertex
-    is in a tet), the enclosing one for an open surface."""
-    from ..mesh.cage import boundary_edges
+    """``cfg.cage`` with "auto" resolved: the solid cage for a closed source, or one with only
+    small holes (an articulated body: grid cells inside the body or holding a vertex, so limbs
+    move apart and every vertex is in a tet), the enclosing one for an open surface."""
+    from ..mesh.holes import almost_closed
 
     if cfg.cage != "auto":
         return cfg.cage
-    return "solid" if boundary_edges(SF) == 0 else "enclosing"
+    return "solid" if almost_closed(SF) else "enclosing"
 
 
 def _build_cage(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig, kind: str | None = None):
@@ -457,6 +457,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["certificate"] = state.certificate
     summary["alignment_method"] = al.method
     summary["alignment_hypotheses"] = ranking.summary() if ranking is not None else None
+    # flat copies for the sweep store and its reports, which tabulate scalar metrics
+    summary["alignment_margin"] = None if ranking is None else summary["alignment_hypotheses"]["margin"]
+    summary["confident_fraction"] = None if pmap is None else float(np.mean(pmap.confidence >= 0.5))
     summary["auto_correspondences"] = None if pmap is None else {
         "landmarks": 0 if lm is None else int(len(lm)), "confident_fraction": float(np.mean(pmap.confidence >= 0.5)),
         "orientation_kept": float(pmap.orientation_kept), "seconds": float(pmap.seconds)}

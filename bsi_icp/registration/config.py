@@ -23,7 +23,7 @@ class RegistrationConfig(StrictModel):
                                    "automatic correspondences) the matches' similarity by a short bounded run each "
                                    "and start from the best (registration.hypotheses); off with align: none")
     cage: Literal["auto", "solid", "enclosing", "interior"] = Field(
-        "auto", description="auto: solid for a watertight source (articulated bodies), else enclosing")
+        "auto", description="auto: solid for a closed source or one with only small holes (articulated bodies), else enclosing")
     cage_tets: int = Field(16000, ge=50, le=500_000, description="tets of the (finest) cage")
     cage_file: Optional[str] = Field(None, description="a tet mesh (VTU, MSH, …) in the source's frame to use as "
                                      "the cage instead of building one; a run's cage_source.vtu can be reused")

@@ -20,7 +20,7 @@ from bsi_icp.sweep.store import Store, open_store
 # metric columns shown first, in this order; any other metric follows alphabetically
 KEY_METRICS = ("fit_rms", "fit_energy", "isometric_mean", "isometric_max", "scaled_isometric_mean",
                "scaled_isometric_max", "conformal_mean", "conformal_max", "flipped", "certified", "coverage", "surface_folds",
-               "self_intersections_new",
+               "self_intersections_new", "confident_fraction", "alignment_margin",
                "gt_mean", "gt_median", "gt_p95", "gt_max", "k_final", "scale")
 
 
