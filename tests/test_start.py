@@ -49,6 +49,8 @@ def test_the_matches_similarity_ignores_wrong_matches():
     Y[:30] = rng.normal(size=(30, 3)) * 3   # 15 % wrong
     got = hypotheses.matches_similarity(X, Y)
     assert np.abs(got - M).max() < 1e-8
+    s = np.cbrt(np.linalg.det(M[:3, :3]))
+    assert np.abs(hypotheses.matches_similarity(X, Y, scale=s) - M).max() < 1e-8   # the scale given
 
 
 def test_ranking_runs_duplicates_once_and_reports_the_margin():

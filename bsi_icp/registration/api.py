@@ -223,16 +223,18 @@ def _auto_landmarks(pmap):
     return Landmarks(src, pmap.target_point[src], pmap.target_vertex[src])
 
 
-def _rank_alignments(al, S, auto_lm, cfg: RegistrationConfig, matcher):
+def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
     """Rank identity, ``al`` and (with automatic landmarks) their least-squares similarity by a
     short bounded run each (registration.hypotheses): 4 iterations, k ≤ 1.3, a ~1 000-tet
     enclosing cage."""
+    from ..mesh import hks as hks_mod
     from . import hypotheses
 
     cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis(al.method, al.matrix)]
     if auto_lm is not None:
-        cands.append(hypotheses.Hypothesis("matches", hypotheses.matches_similarity(S.V[auto_lm.source],
-                                                                                    auto_lm.target)))
+        scale = float(np.sqrt(hks_mod.surface_area(T.V, T.F) / hks_mod.surface_area(S.V, S.F)))
+        cands.append(hypotheses.Hypothesis("matches", hypotheses.matches_similarity(
+            S.V[auto_lm.source], auto_lm.target, scale=scale)))
     short = cfg.model_copy(update={"method": "bsi", "iterations": 4, "k_max": min(cfg.k_max, 1.3), "delta": 0.1,
                                    "cage": "enclosing", "cage_levels": 1, "cage_tets": min(cfg.cage_tets, 1000),
                                    "fold_repair": 0, "extrapolate": False})
@@ -360,7 +362,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
     ranking = None
     if cfg.align_hypotheses and cfg.align != "none" and not cfg.cage_file:
-        ranking = _rank_alignments(al, S, lm if pmap is not None else None, cfg, matcher)
+        ranking = _rank_alignments(al, S, T, lm if pmap is not None else None, cfg, matcher)
         if ranking.best.name != cfg.align:
             al = align_mod.alignment_of(ranking.best.matrix, ranking.best.name, S.V, S.F, T.V, T.F, scene)
     SV = _apply(al.matrix, S.V)

@@ -9,11 +9,10 @@ residuals a wrong hypothesis cannot remove). The score is the fit energy at the 
 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
-RANSAC against it), and ``matches``, the trimmed least-squares similarity of the automatic
-landmarks. Two candidates closer than 10° in rotation, 10 % in scale and 5 % of the diagonal in
-translation start the same bounded run in all but detail (the matches' similarity of an
-articulated pair is a little smaller than the identity, its limbs being bent): they are run once,
-and the first in candidate order stands for both.
+RANSAC against it), and ``matches``: the rotation and translation that best fit the automatic
+landmarks (trimmed least squares) at the scale √(area T / area S), which bending limbs keep. Two candidates closer than 10° in rotation, 10 % in scale and 5 % of the diagonal in
+translation start the same bounded run in all but detail: they are run once, and the first in
+candidate order stands for both.
 """
 
 from __future__ import annotations
@@ -58,13 +57,19 @@ class Ranking:
                            "same_as": h.same_as} for h in self.tried]}
 
 
-def matches_similarity(X: np.ndarray, Y: np.ndarray, trim: float = 2.5, rounds: int = 5) -> np.ndarray:
+def matches_similarity(X: np.ndarray, Y: np.ndarray, scale: float | None = None, trim: float = 2.5,
+                       rounds: int = 5) -> np.ndarray:
     """Similarity ``(4, 4)`` with Y ≈ s R X + t by least squares over matched points ``X, Y (L, 3)``,
-    refitted ``rounds`` times without the pairs whose residual exceeds ``trim`` × the median."""
+    refitted ``rounds`` times without the pairs whose residual exceeds ``trim`` × the median.
+    ``scale``: s fixed (then R, t by least squares), e.g. √(area T / area S), which an
+    articulated pair keeps while its limbs, bent, shrink the least-squares s."""
     keep = np.ones(len(X), bool)
     M = np.eye(4)
     for _ in range(rounds):
         s, R, t = umeyama(X[keep], Y[keep])
+        if scale is not None:   # R does not depend on s; t follows the centroids
+            w = np.ones(keep.sum()) / keep.sum()
+            s, t = scale, w @ Y[keep] - scale * R @ (w @ X[keep])
         M[:3, :3], M[:3, 3] = s * R, t
         r = np.linalg.norm(X @ M[:3, :3].T + M[:3, 3] - Y, axis=1)
         new = r <= trim * np.median(r) + 1e-300
