@@ -61,10 +61,10 @@ def register_cmd(
         if done:
             typer.echo(f"{role} repaired for the computation (the output keeps the file's mesh): {'; '.join(done)}")
     hyp = res.metrics.get("alignment_hypotheses")
-    if hyp and hyp["margin"] is not None and hyp["margin"] < 0.1:
-        typer.echo(f"warning: the alignment hypotheses scored within {100 * hyp['margin']:.0f} % of each other "
-                   f"(chose {hyp['chosen']}; metrics.json alignment_hypotheses); check the result, or give "
-                   f"--landmarks", err=True)
+    if hyp and hyp["ambiguous"]:
+        typer.echo(f"warning: two alignment hypotheses {hyp['runner_up_angle']:.0f}° apart scored within "
+                   f"{100 * hyp['margin']:.0f} % of each other (chose {hyp['chosen']}; metrics.json "
+                   f"alignment_hypotheses); check the result, or give --landmarks", err=True)
     cert = certify_saved(res, out)   # recomputed from the files written
     typer.echo(res.summary())
     typer.echo(f"outputs in {out}")

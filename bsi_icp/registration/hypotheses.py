@@ -10,9 +10,11 @@ residuals a wrong hypothesis cannot remove). The score is the fit energy at the 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
 RANSAC against it), and ``matches``: the rotation and translation that best fit the automatic
-landmarks (trimmed least squares) at the scale √(area T / area S), which bending limbs keep. Two candidates closer than 10° in rotation, 10 % in scale and 5 % of the diagonal in
-translation start the same bounded run in all but detail: they are run once, and the first in
-candidate order stands for both.
+landmarks (trimmed least squares) at the scale √(area T / area S), which bending limbs keep.
+Only candidates within 2° in rotation, 1 % in scale and 0.5 % of the diagonal in translation
+count as one (run once, the first in candidate order standing for both): a similarity fit a
+few degrees from the identity can end a registration markedly closer (the human test pair:
+gt 0.0072 from its similarity fit, 0.0118 from the identity, docs/registration.md).
 """
 
 from __future__ import annotations
@@ -39,20 +41,29 @@ class Hypothesis:
 
 @dataclass
 class Ranking:
-    """The hypotheses tried (in candidate order), the ``chosen`` one's index and ``margin``
-    = score(runner-up) / score(chosen) − 1 (inf with a single distinct candidate)."""
+    """The hypotheses tried (in candidate order), the ``chosen`` one's index, ``margin``
+    = score(runner-up) / score(chosen) − 1 (inf with a single distinct candidate) and the
+    rotation angle between the two: a small margin between starts far apart is an ambiguity
+    (``ambiguous``), between nearby starts it is not."""
 
     tried: list[Hypothesis] = field(default_factory=list)
     chosen: int = 0
     margin: float = float("inf")
+    runner_up_angle: float | None = None   # degrees between the chosen and the runner-up rotations
 
     @property
     def best(self) -> Hypothesis:
         return self.tried[self.chosen]
 
+    @property
+    def ambiguous(self) -> bool:
+        """A runner-up within 10 % of the chosen score and more than 30° away from it."""
+        return self.margin < 0.1 and self.runner_up_angle is not None and self.runner_up_angle > 30.0
+
     def summary(self) -> dict:
         """The JSON form written into metrics.json (``alignment_hypotheses``)."""
         return {"chosen": self.best.name, "margin": None if not np.isfinite(self.margin) else float(self.margin),
+                "runner_up_angle": self.runner_up_angle, "ambiguous": self.ambiguous,
                 "tried": [{"name": h.name, "score": None if not np.isfinite(h.score) else float(h.score),
                            "same_as": h.same_as} for h in self.tried]}
 
@@ -79,11 +90,17 @@ def matches_similarity(X: np.ndarray, Y: np.ndarray, scale: float | None = None,
     return M
 
 
-def _close(A: np.ndarray, B: np.ndarray, diag: float) -> bool:
+def _angle(A: np.ndarray, B: np.ndarray) -> float:
+    """Degrees between the rotations of two similarities ``(4, 4)``."""
     sa, sb = np.cbrt(np.linalg.det(A[:3, :3])), np.cbrt(np.linalg.det(B[:3, :3]))
     Ra, Rb = closest_rotation(np.stack([A[:3, :3] / sa, B[:3, :3] / sb]))
-    angle = np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1.0, 1.0)))
-    return angle < 10.0 and abs(sa / sb - 1) < 0.1 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.05 * diag
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1.0, 1.0))))
+
+
+def _close(A: np.ndarray, B: np.ndarray, diag: float) -> bool:
+    sa, sb = np.cbrt(np.linalg.det(A[:3, :3])), np.cbrt(np.linalg.det(B[:3, :3]))
+    angle = _angle(A, B)
+    return angle < 2.0 and abs(sa / sb - 1) < 0.01 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005 * diag
 
 
 def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], float], diag: float) -> Ranking:
@@ -112,4 +129,5 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], float],
         out.chosen = order[0]
         best, second = out.tried[order[0]].score, out.tried[order[1]].score
         out.margin = float(second / best - 1.0) if best > 0 else float("inf")
+        out.runner_up_angle = _angle(out.tried[order[0]].matrix, out.tried[order[1]].matrix)
     return out
