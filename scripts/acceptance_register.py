@@ -76,6 +76,21 @@ def check_written(folder: Path) -> dict:
     return {"written_flips": int(per["flipped"].sum()), "written_max_scaled": float(per["scaled_isometric"].max())}
 
 
+def landmark_error(folder: Path, target: Path) -> dict | None:
+    """How far the landmarks used (a file's or the automatic ones) are from the ground truth,
+    read from the written correspondences.npz: mean and count above 5 % of T's diagonal."""
+    import numpy as np
+
+    from bsi_icp.mesh.io import load_surface
+
+    z = np.load(folder / "correspondences.npz")
+    if len(z["lm_src"]) == 0:
+        return None
+    T = load_surface(target, repair=False).V
+    e = np.linalg.norm(z["lm_pts"] - T[z["lm_src"]], axis=1) / np.linalg.norm(np.ptp(T, axis=0))
+    return {"mean": float(e.mean()), "above_5pct": int((e > 0.05).sum()), "count": int(len(e))}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", default="human,jump,teeth")
@@ -108,6 +123,7 @@ def main():
                                                       "cage_tets", "iterations")},
                    "start": (res.metrics.get("alignment_hypotheses") or {}).get("chosen", res.metrics.get("alignment_method")),
                    "auto_landmarks": (res.metrics.get("auto_correspondences") or {}).get("landmarks"),
+                   "landmark_gt": landmark_error(folder, tgt) if gt == "same-connectivity" else None,
                    "timings": res.timings, **check_written(folder)}
             rows.append(row)
             print(json.dumps(row), flush=True)

@@ -120,8 +120,7 @@ def intrinsic_map(SV: np.ndarray, SF: np.ndarray, TV: np.ndarray, TF: np.ndarray
     k_init = int(min(k_init, k_max))
     with warnings.catch_warnings():   # pyFM warns on its defaults' deprecations
         warnings.simplefilter("ignore")
-        m1, m2 = TriMesh(*dS), TriMesh(*dT)
-        fm = FunctionalMapping(m1, m2)
+        fm = FunctionalMapping(TriMesh(*dS), TriMesh(*dT))
         fm.preprocess(n_descr=n_descr, descr_type="WKS", k_process=k_max, k_descr=k_max)
         fm.fit(K=(k_init, k_init), w_descr=1.0, w_lap=1e-2, w_dcomm=1e-1, w_orient=w_orient)
         C = fm.zoomout_refine(nit=max((k_max - k_init) // 5, 0), step=5)
@@ -142,12 +141,8 @@ def intrinsic_map(SV: np.ndarray, SF: np.ndarray, TV: np.ndarray, TF: np.ndarray
     # is the vertex of T nearest to the decimated target vertex
     near = cKDTree(dS[0]).query(SV)[1]
     tv = cKDTree(TV).query(dT[0][f[near]])[1]
-    lm = np.unique(cKDTree(SV).query(dS[0][anchors])[1])
-    out = PointMap(tv, TV[tv], e[near], conf[near], kept, 0.0, lm, iota[near])
-    out.target_vertex[lm] = cKDTree(TV).query(dT[0][f[cKDTree(dS[0]).query(SV[lm])[1]]])[1]
-    out.target_point[lm] = TV[out.target_vertex[lm]]
-    out.seconds = time.perf_counter() - t0
-    return out
+    lm = np.unique(cKDTree(SV).query(dS[0][anchors])[1])   # the anchors' vertices of S
+    return PointMap(tv, TV[tv], e[near], conf[near], kept, time.perf_counter() - t0, lm, iota[near])
 
 
 def farthest_points(V: np.ndarray, count: int) -> np.ndarray:
@@ -168,6 +163,7 @@ def geodesic_consistency(dS, dT, f, count: int, tol: float = 0.1) -> tuple[np.nd
     a = farthest_points(dS[0], count)
     solve_S = pp3d.MeshHeatMethodDistanceSolver(dS[0], dS[1])
     solve_T = pp3d.MeshHeatMethodDistanceSolver(dT[0], dT[1])
+    # one heat-method solve per anchor (the factorizations are shared)
     DS = np.stack([solve_S.compute_distance(int(i)) for i in a])           # (L, n_S)
     DT = np.stack([solve_T.compute_distance(int(f[i])) for i in a])[:, f]  # (L, n_S) at f(i)
     D = float(DS[:, a].max())

@@ -224,9 +224,9 @@ def _auto_landmarks(pmap):
 
 
 def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
-    """Rank identity, ``al`` and (with automatic landmarks) their least-squares similarity by a
-    short bounded run each (registration.hypotheses): 4 iterations, k ≤ 1.3, a ~1 000-tet
-    enclosing cage."""
+    """Rank the identity, ``al`` and (with automatic landmarks) the landmarks' rotation and
+    translation at the scale √(area T / area S) by a short bounded run each
+    (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets."""
     from ..mesh import hks as hks_mod
     from . import hypotheses
 
@@ -253,7 +253,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
              progress: bool | Callable[[dict], None] = False, keep_on_interrupt: bool = False) -> RegistrationResult:
     """Register ``source`` S onto ``target`` T by a cage map Φ (paper §6.2).
 
-    After a similarity alignment, the source's surface points are Φ(S) = W U with U the
+    Without a landmark file, the confident matches of an intrinsic functional map serve as
+    fading landmarks (``auto_correspondences``, mesh.fmap); the start is the best of the
+    alignment hypotheses by a short bounded run (``align_hypotheses``, registration.hypotheses).
+    After that alignment, the source's surface points are Φ(S) = W U with U the
     deformed cage vertices. Each ICP iteration n matches Φ(S) and T both ways and takes a step:
 
     - bsi: minimize λ_f f_fit(U) + λ_s aaap(U) subject to max(σ1/s, s/σ3) ≤ k⁽ⁿ⁾ on every cage
@@ -361,7 +364,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     t0 = time.perf_counter()
     al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
     ranking = None
-    if cfg.align_hypotheses and cfg.align != "none" and not cfg.cage_file:
+    if cfg.align_hypotheses and cfg.align != "none":
         ranking = _rank_alignments(al, S, T, lm if pmap is not None else None, cfg, matcher)
         if ranking.best.name != cfg.align:
             al = align_mod.alignment_of(ranking.best.matrix, ranking.best.name, S.V, S.F, T.V, T.F, scene)

@@ -12,7 +12,7 @@ configured ``align`` method's result (``similarity``: the best PCA frame; ``glob
 RANSAC against it), and ``matches``: the rotation and translation that best fit the automatic
 landmarks (trimmed least squares) at the scale √(area T / area S), which bending limbs keep.
 Only candidates within 2° in rotation, 1 % in scale and 0.5 % of the diagonal in translation
-count as one (run once, the first in candidate order standing for both): a similarity fit a
+count as one (run once, the first in candidate order standing for both): a similarity fit
 8.8° from the identity can end a registration markedly closer (the human test pair:
 gt 0.0072 from its similarity fit, 0.0118 from the identity, docs/registration.md).
 """
