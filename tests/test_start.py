@@ -168,3 +168,17 @@ def test_registration_onto_a_partial_target_keeps_working(tmp_path):
     z = np.load(tmp_path / "out" / "correspondences.npz")
     assert z["vertex_match_distance"].shape == (len(V),) and z["vertex_confidence"].shape == (len(V),)
     assert np.all(z["vertex_confidence"] == 0.0) and len(z["lm_src"]) == 0
+
+
+def test_close_scores_of_starts_far_apart_are_ambiguous_and_of_nearby_starts_not():
+    A = np.eye(4)
+    B = np.eye(4)
+    B[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]     # 90° about x
+    C = np.eye(4)
+    C[0, 3] = 0.1                                       # the same rotation, shifted
+    far = hypotheses.rank([hypotheses.Hypothesis("identity", A), hypotheses.Hypothesis("similarity", B)],
+                          lambda M: 1.0 + 0.01 * M[2, 1], diag=1.0)
+    near = hypotheses.rank([hypotheses.Hypothesis("identity", A), hypotheses.Hypothesis("matches", C)],
+                           lambda M: 1.0 + 0.01 * M[0, 3], diag=1.0)
+    assert far.ambiguous and far.summary()["ambiguous"] and far.runner_up_angle == pytest.approx(90.0)
+    assert not near.ambiguous and near.margin < 0.1
