@@ -58,9 +58,10 @@ class PointMap:
     landmarks: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # (L,) source vertices
     inconsistency: np.ndarray | None = None   # (n_S,) ι_i
 
-    def confident(self, threshold: float = 0.5) -> np.ndarray:
-        """Indices of the source vertices whose confidence is at least ``threshold``."""
-        return np.flatnonzero(self.confidence >= threshold)
+    @property
+    def confident_fraction(self) -> float:
+        """The fraction of source vertices whose confidence is at least 1/2."""
+        return float(np.mean(self.confidence >= 0.5))
 
 
 def decimate(V: np.ndarray, F: np.ndarray, vertices: int) -> tuple[np.ndarray, np.ndarray]:

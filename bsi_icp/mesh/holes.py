@@ -4,8 +4,9 @@ A scan or a repaired mesh often has a few tiny holes (a face removed at a non-ma
 pinhole of the reconstruction). Ray-cast occupancy needs a closed surface, so the solid cage
 closes each hole with a fan of triangles about its centroid, on a copy used only for the
 occupancy; the cage still keeps every cell holding a vertex of the surface or crossed by one of
-its edges (mesh.solid_cage). A surface is *almost closed* when every boundary loop has at most
-``max_edges`` edges; a larger opening (an open crown, a cut scan) is a real boundary.
+its edges (mesh.solid_cage). A hole is a connected set of boundary edges; a surface is *almost
+closed* when every hole has at most ``max_edges`` of them, and a larger opening (an open crown,
+a cut scan) is a real boundary.
 """
 
 from __future__ import annotations

@@ -464,9 +464,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["alignment_hypotheses"] = ranking.summary() if ranking is not None else None
     # flat copies for the sweep store and its reports, which tabulate scalar metrics
     summary["alignment_margin"] = None if ranking is None else summary["alignment_hypotheses"]["margin"]
-    summary["confident_fraction"] = None if pmap is None else float(np.mean(pmap.confidence >= 0.5))
+    summary["confident_fraction"] = None if pmap is None else pmap.confident_fraction
     summary["auto_correspondences"] = None if pmap is None else {
-        "landmarks": 0 if lm is None else int(len(lm)), "confident_fraction": float(np.mean(pmap.confidence >= 0.5)),
+        "landmarks": 0 if lm is None else int(len(lm)), "confident_fraction": pmap.confident_fraction,
         "orientation_kept": float(pmap.orientation_kept), "seconds": float(pmap.seconds)}
     if gt is not None:
         s_in = _file_of(S_in).V

@@ -79,8 +79,7 @@ def matches_similarity(X: np.ndarray, Y: np.ndarray, scale: float | None = None,
     for _ in range(rounds):
         s, R, t = umeyama(X[keep], Y[keep])
         if scale is not None:   # R does not depend on s; t follows the centroids
-            w = np.ones(keep.sum()) / keep.sum()
-            s, t = scale, w @ Y[keep] - scale * R @ (w @ X[keep])
+            s, t = scale, Y[keep].mean(axis=0) - scale * R @ X[keep].mean(axis=0)
         M[:3, :3], M[:3, 3] = s * R, t
         r = np.linalg.norm(X @ M[:3, :3].T + M[:3, 3] - Y, axis=1)
         new = r <= trim * np.median(r) + 1e-300
@@ -98,9 +97,9 @@ def _angle(A: np.ndarray, B: np.ndarray) -> float:
 
 
 def _close(A: np.ndarray, B: np.ndarray, diag: float) -> bool:
-    sa, sb = np.cbrt(np.linalg.det(A[:3, :3])), np.cbrt(np.linalg.det(B[:3, :3]))
-    angle = _angle(A, B)
-    return angle < 2.0 and abs(sa / sb - 1) < 0.01 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005 * diag
+    """Within 2° in rotation, 1 % in scale and 0.5 % of ``diag`` in translation."""
+    ratio = np.cbrt(np.linalg.det(A[:3, :3]) / np.linalg.det(B[:3, :3]))
+    return _angle(A, B) < 2.0 and abs(ratio - 1) < 0.01 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005 * diag
 
 
 def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], float], diag: float) -> Ranking:
