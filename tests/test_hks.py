@@ -77,3 +77,19 @@ def test_point_cloud_fallback_tracks_mesh_hks():
     # the kNN heat kernel follows the mesh at the larger scales (short times depend on sampling)
     for j in (2, 3):
         assert np.corrcoef(Hm[:, j], Hp[:, j])[0, 1] > 0.8
+
+
+def test_signatures_on_a_decimated_copy_match_the_full_resolution_ones():
+    from bsi_icp.mesh.shapes import blob as knobbly, bend
+
+    V, F = knobbly(subdivisions=5)   # 10 242 vertices
+    W = bend(V)
+    full = hks_pair(V, F, W, F, k=60)
+    red = hks_pair(V, F, W, F, k=60, vertices=2000)
+    for a, b in zip(full, red):
+        assert a.shape == b.shape
+        rel = np.linalg.norm(a - b, axis=1).mean() / np.linalg.norm(a, axis=1).mean()
+        assert rel < 0.015
+    # the copy is what is measured: a 100-vertex copy is farther off
+    coarse = hks_pair(V, F, W, F, k=60, vertices=100)[0]
+    assert np.linalg.norm(full[0] - coarse, axis=1).mean() / np.linalg.norm(full[0], axis=1).mean() > 0.03

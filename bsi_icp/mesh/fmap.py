@@ -40,6 +40,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .closest import vertex_normals
+from .decimate import decimate
 
 
 @dataclass
@@ -62,20 +63,6 @@ class PointMap:
     def confident_fraction(self) -> float:
         """The fraction of source vertices whose confidence is at least 1/2."""
         return float(np.mean(self.confidence >= 0.5))
-
-
-def decimate(V: np.ndarray, F: np.ndarray, vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation (open3d) to about ``vertices`` vertices; the mesh itself if smaller."""
-    if len(V) <= vertices:
-        return np.asarray(V, float), np.asarray(F, np.int64)
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(V, float)),
-                                  o3d.utility.Vector3iVector(np.asarray(F, np.int32)))
-    m = m.simplify_quadric_decimation(2 * vertices)
-    m.remove_degenerate_triangles()
-    m.remove_unreferenced_vertices()
-    return np.asarray(m.vertices, float), np.asarray(m.triangles, np.int64)
 
 
 def orientation_kept(SV, SF, TV, TF, f) -> float:

@@ -163,15 +163,32 @@ def hks(V: np.ndarray, F: np.ndarray | None, n_times: int = 16, k: int = 100,
     return hks_from_eigenpairs(evals, evecs, A, np.asarray(times, dtype=float))
 
 
-def hks_pair(SV, SF, TV, TF, n_times: int = 16, k: int = 100) -> tuple[np.ndarray, np.ndarray]:
+def hks_pair(SV, SF, TV, TF, n_times: int = 16, k: int = 100,
+             vertices: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Signatures of S and T on one common time grid (the overlap of both default ranges), so
-    that ‖h_S(p) − h_T(p')‖ compares like with like: ``(n_S, n_times)``, ``(n_T, n_times)``."""
-    eS, vS = laplace_eigenpairs(SV, SF, k)
-    eT, vT = laplace_eigenpairs(TV, TF, k)
-    aS, aT = surface_area(SV, SF), surface_area(TV, TF)
+    that ‖h_S(p) − h_T(p')‖ compares like with like: ``(n_S, n_times)``, ``(n_T, n_times)``.
+
+    ``vertices``: a mesh with more vertices is decimated to about that many, its signatures
+    computed there and carried back barycentrically (mesh.decimate); None: full resolution."""
+    from .decimate import carry_back, decimate
+
+    def reduced(V, F):
+        if vertices is None or F is None or len(F) == 0 or len(V) <= vertices:
+            return V, F
+        return decimate(V, F, vertices)
+
+    (rS, fS), (rT, fT) = reduced(SV, SF), reduced(TV, TF)
+    eS, vS = laplace_eigenpairs(rS, fS, k)
+    eT, vT = laplace_eigenpairs(rT, fT, k)
+    aS, aT = surface_area(rS, fS), surface_area(rT, fT)
     tS, tT = hks_times(eS, aS, 2), hks_times(eT, aT, 2)
     lo, hi = max(tS[0], tT[0]), min(tS[-1], tT[-1])
     if hi <= lo:
         lo, hi = min(tS[0], tT[0]), max(tS[-1], tT[-1])
     times = np.geomspace(lo, hi, n_times)
-    return hks_from_eigenpairs(eS, vS, aS, times), hks_from_eigenpairs(eT, vT, aT, times)
+    hS, hT = hks_from_eigenpairs(eS, vS, aS, times), hks_from_eigenpairs(eT, vT, aT, times)
+    if rS is not SV:
+        hS = carry_back(SV, rS, fS, hS)
+    if rT is not TV:
+        hT = carry_back(TV, rT, fT, hT)
+    return hS, hT

@@ -344,7 +344,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     t0 = time.perf_counter()
     # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;
     # one common time grid, so that the two signatures are comparable
-    hS, hT = hks_mod.hks_pair(S.V, S.F, T.V, TF, n_times=cfg.hks_times, k=cfg.hks_eigenpairs)
+    hS, hT = hks_mod.hks_pair(S.V, S.F, T.V, TF, n_times=cfg.hks_times, k=cfg.hks_eigenpairs,
+                              vertices=cfg.hks_vertices)
     timings["hks"] = time.perf_counter() - t0
 
     opts = corr_mod.CorrespondenceOptions(

@@ -40,6 +40,8 @@ class RegistrationConfig(StrictModel):
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)
     hks_times: int = Field(16, ge=1)
+    hks_vertices: Optional[int] = Field(2000, ge=100, description="signatures computed on copies decimated to "
+                                        "about this many vertices and interpolated back (None: full resolution)")
     # --- ICP loop
     iterations: int = Field(30, ge=1)
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
