@@ -131,3 +131,32 @@ def test_a_second_relaxation_starts_at_the_first_ones_iterate(monkeypatch):
     assert seen[1][0].state is not None and seen[1][1] is True
     assert res.certified
     assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-9)
+
+
+def test_the_one_extra_refit_in_closed_form_equals_the_qp():
+    import clarabel
+    import scipy.sparse as sp
+
+    from bsi_icp.sv.solvers.active import _interval_qp
+
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        r = 30
+        g = rng.normal(size=r) * (rng.random(r) > 0.1)
+        h = rng.normal(size=r) + 3.0
+        p = float(rng.random() * (trial % 3 != 0))          # some with a linear objective only
+        q = float(rng.normal())
+        e = _interval_qp(p, q, g, h, 0.0)
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        sol = clarabel.DefaultSolver(sp.csc_matrix([[p]]), np.array([q]), sp.csc_matrix(g[:, None]), h,
+                                     [clarabel.NonnegativeConeT(r)], st).solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            assert e is None
+            continue
+        assert e is not None and np.all(g * e <= h + 1e-12)
+        obj = lambda t: 0.5 * p * t * t + q * t
+        assert obj(e) <= obj(sol.x[0]) + 1e-7 * (1 + abs(obj(e)))
+    # an empty interval, and an objective unbounded on it
+    assert _interval_qp(1.0, 0.0, np.array([1.0, -1.0]), np.array([-1.0, -1.0]), 0.0) is None
+    assert _interval_qp(0.0, 1.0, np.array([1.0]), np.array([1.0]), 0.0) is None

@@ -96,3 +96,17 @@ def test_grid_cage_parents_contain_each_fine_tet_and_carry_the_map_exactly():
     np.testing.assert_allclose(_jacobians(FV, FT, UF), _jacobians(CV, CT, U)[tc], atol=1e-9)
     # and every surface vertex is in the fine cage
     assert (locate(FV, FT, SV)[0] >= 0).all()
+
+
+def test_a_refined_cage_starts_with_its_parents_working_set():
+    from bsi_icp.registration.icp import refined_warm
+    from bsi_icp.sv.step import WarmStart, WorkingSet
+
+    tight = np.array([[True, False, False], [False, False, True]])
+    band = np.array([[True, True, False], [False, False, True]])
+    parent = np.array([2, 0, 0, 1])
+    w = refined_warm(WarmStart(x=np.zeros(5), working=WorkingSet(m=3, tight=tight, band=band)), parent)
+    assert w.working.m == 4 and w.x is None            # x: the refined cage's own start, set by the step
+    np.testing.assert_array_equal(w.working.tight, tight[:, parent])
+    np.testing.assert_array_equal(w.working.band, [[False, True, True, True], [True, False, False, False]])
+    assert refined_warm(WarmStart(), parent) is None and refined_warm(None, parent) is None

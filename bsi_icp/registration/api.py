@@ -31,7 +31,7 @@ from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .estimation import estimation
 from .guarantee import bound_of, certify, surface_measures
-from .icp import repair_folds, run_icp
+from .icp import refined_warm, repair_folds, run_icp
 from .result import RegistrationResult
 
 
@@ -134,6 +134,16 @@ def _barycentric_rows(CV: np.ndarray, CT: np.ndarray, P: np.ndarray) -> sp.csr_m
     return sp.csr_matrix((bary.ravel(), (rows, CT[tet].ravel())), shape=(len(P), len(CV)))
 
 
+def _parent_tets(CV: np.ndarray, CT: np.ndarray, FV: np.ndarray, FT: np.ndarray) -> np.ndarray:
+    """``(len(FT),)``: the tet of the coarse cage (CV, CT) that holds each fine tet's centroid."""
+    from ..mesh import embedding
+
+    tet, _ = embedding.locate(CV, CT, FV[FT].mean(axis=1), tol=1e-9)
+    if (tet < 0).any():
+        raise MeshError(f"{int((tet < 0).sum())} tets of the fine cage are outside the coarse one")
+    return tet
+
+
 def _embed(CV: np.ndarray, CT: np.ndarray, SV: np.ndarray, cfg: RegistrationConfig, kind: str):
     """``W`` with ``W @ CV == SV``: barycentric rows; vertices outside the cage get moving
     least squares rows only when ``cfg.extrapolate`` (no bound holds for them), else MeshError."""
@@ -229,14 +239,16 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
     (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets."""
     from ..mesh import hks as hks_mod
     from . import hypotheses
+    from .hypotheses import SHORT_RUN
 
     cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis(al.method, al.matrix)]
     if auto_lm is not None:
         scale = float(np.sqrt(hks_mod.surface_area(T.V, T.F) / hks_mod.surface_area(S.V, S.F)))
         cands.append(hypotheses.Hypothesis("matches", hypotheses.matches_similarity(
             S.V[auto_lm.source], auto_lm.target, scale=scale)))
-    short = cfg.model_copy(update={"method": "bsi", "iterations": 4, "k_max": min(cfg.k_max, 1.3), "delta": 0.1,
-                                   "cage": "enclosing", "cage_levels": 1, "cage_tets": min(cfg.cage_tets, 1000),
+    short = cfg.model_copy(update={"method": "bsi", "iterations": SHORT_RUN.iterations,
+                                   "k_max": min(cfg.k_max, SHORT_RUN.k_max), "delta": 0.1, "cage": "enclosing",
+                                   "cage_levels": 1, "cage_tets": min(cfg.cage_tets, SHORT_RUN.cage_tets),
                                    "fold_repair": 0, "extrapolate": False})
 
     def short_run(M):
@@ -392,10 +404,12 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             refine_P = _barycentric_rows(CV, CT, FV)
             fine = TetMesh(FV, FT)
             W_fine = _embed(fine.V, fine.T, SV, cfg, cage_kind)
+            parent = _parent_tets(CV, CT, FV, FT)
         else:
             FV, FT, refine_P = refine.subdivide(CV, CT)
             fine = TetMesh(FV, FT)
             W_fine = refine.refined_embedding(W, FV, FT, SV)
+            parent = np.repeat(np.arange(len(CT)), 8)   # subdivide's children, 8 per parent in order
     timings["cage"] = time.perf_counter() - t0
 
     bar = _progress(progress, cfg)
@@ -407,6 +421,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         # the refined cage's vertices where the coarse map puts them: the same map, so within the bound
         coarse_tets = int(cage.m)
         state.U, state.converged = refine.transfer(refine_P, state.U), False
+        state.solver_state = refined_warm(state.solver_state, parent)
         cage, W = fine, W_fine
         state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
                         keep_on_interrupt=keep_on_interrupt, state=state,

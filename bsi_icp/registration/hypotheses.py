@@ -28,6 +28,19 @@ from ..sv.polar import closest_rotation
 from .align import umeyama
 
 
+@dataclass(frozen=True)
+class ShortRun:
+    """The run that scores a hypothesis: ``iterations`` of bsi-ICP with k up to ``k_max`` on an
+    enclosing cage of at most ``cage_tets`` tets."""
+
+    iterations: int = 4
+    k_max: float = 1.3
+    cage_tets: int = 1000
+
+
+SHORT_RUN = ShortRun()
+
+
 @dataclass
 class Hypothesis:
     """``name``, ``matrix (4, 4)`` [s R | t] source → rest-cage frame, ``score`` (the short run's

@@ -42,6 +42,7 @@ class ICPState:
     interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
     converged: bool = False          # the loop ended by its stopping test
     solver_certified: bool | None = None   # the last round's own certificate (None: not reported)
+    solver_state: object = None      # the last step's solver WarmStart, which the next step starts from
 
     @property
     def stage(self) -> Stage:
@@ -67,7 +68,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     state = ICPState(U=cage.V.copy()) if state is None else state
     est = estimation(cfg.method)
     solver = est.solver(cfg)
-    prev_fit, warm = None, None
+    prev_fit, warm = None, state.solver_state
     fold_counter = folds.FoldCounter(rest_surface, surface_faces) \
         if surface_faces is not None and rest_surface is not None else None
     for n in range(len(state.history), cfg.iterations if stop is None else min(stop, cfg.iterations)):
@@ -97,10 +98,13 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     stage = est.stage(cfg, n, state.stage)
     tmpl = est.template(cage, extra, cfg, stage)
     x0 = tmpl.initial_x(state.U)
+    if warm is not None and warm.x is None:   # a carried working set (refined_warm): measured at the start
+        warm = warm.replace(x=x0)
     res = algorithm2(tmpl.round, x0, solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0, warm=warm)
     t2 = time.perf_counter()
     # the step's results, then the state in one go (an interrupt before it keeps the last one)
-    new = ICPState(U=tmpl.U(res.x), scale=state.scale, k=stage.k, lambda_r=stage.lambda_r)
+    new = ICPState(U=tmpl.U(res.x), scale=state.scale, k=stage.k, lambda_r=stage.lambda_r,
+                   solver_state=res.solver_state)
     if "s" in tmpl.layout.names:
         new.scale = float(res.x[tmpl.layout.names["s"]][0])
     certificate = est.certificate(res)
@@ -117,12 +121,28 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     return converged, fit_value, res.solver_state
 
 
+def refined_warm(warm, parent: np.ndarray):
+    """The warm start of a step on a refined cage whose tet j lies in tet ``parent[j]`` of the
+    cage ``warm`` was solved on: each fine tet's bounds start in the working set where its
+    parent's were (the carried map has the parent's Jacobian), measured at the new start x.
+    None when ``warm`` has no working set."""
+    from ..sv.step import WarmStart, WorkingSet
+
+    ws = getattr(warm, "working", None)
+    if ws is None:
+        return None
+    parent = np.asarray(parent, np.int64)
+    return WarmStart(working=WorkingSet(m=len(parent), tight=ws.tight[:, parent], band=ws.band[:, parent],
+                                        active=None if ws.active is None else ws.active[:, parent]))
+
+
 def _commit(state: ICPState, new: ICPState, certificate: dict, raw, entry: dict, matching_s: float,
             solve_s: float, progress) -> None:
     """Replace ``state``'s map and stage by ``new``'s and record the step, in one go (an
     interrupt before it keeps the last step)."""
     state.U, state.scale, state.k, state.lambda_r = new.U, new.scale, new.k, new.lambda_r
     state.certificate, state.last_match = certificate, raw
+    state.solver_state = new.solver_state
     state.solver_certified = entry.get("certified")
     state.timings["matching"] += matching_s
     state.timings["solve"] += solve_s

@@ -79,6 +79,31 @@ def _as_pair(mask, m: int) -> np.ndarray:
     return np.broadcast_to(mask, (2, m)).copy() if mask.shape == (m,) else mask.copy()
 
 
+def _interval_qp(p: float, q: float, g: np.ndarray, h: np.ndarray, e0: float) -> float | None:
+    """argmin ½ p e² + q e subject to g e ≤ h (``g, h (r,)``), p ≥ 0, in closed form: the
+    unconstrained minimizer clipped to the feasible interval [lo, hi]; with p = q = 0 the
+    interval's midpoint (as far from every bound as it can be, like the interior point's
+    answer), or ``e0`` clipped to a half-line. None when the interval is empty, or the minimum
+    is unbounded."""
+    pos, neg, zero = g > 0, g < 0, g == 0
+    if np.any(h[zero] < 0):
+        return None
+    hi = float(np.min(h[pos] / g[pos])) if pos.any() else np.inf
+    lo = float(np.max(h[neg] / g[neg])) if neg.any() else -np.inf
+    if lo > hi:
+        return None
+    if p > 0:
+        e = -q / p
+    elif q != 0:
+        e = lo if q > 0 else hi
+    elif np.isfinite(lo) and np.isfinite(hi):
+        e = 0.5 * (lo + hi)
+    else:
+        e = e0
+    e = float(np.clip(e, lo, hi))
+    return e if np.isfinite(e) else None
+
+
 def restrict(b: Bound | None, keep: np.ndarray, factor: float) -> Bound | None:
     """The bound on the blocks of ``keep`` (bool over all blocks), scaled by ``factor``."""
     if b is None:
@@ -235,12 +260,18 @@ class ActiveSetSolver:
         P = sp.csr_matrix(p.P)
         Pee = sp.triu(P[ecols][:, ecols]).tocsc()
         qe = p.q[ecols] + P[ecols] @ fixed
+        out = fixed.copy()
+        if len(ecols) == 1:   # one extra (bsi's scale s): an interval, and a 1-D quadratic on it
+            e = _interval_qp(float(Pee.sum()), float(qe[0]), G.toarray().ravel(), h, float(x[ecols[0]]))
+            if e is None:
+                return None
+            out[ecols] = e
+            return out
         st = clarabel.DefaultSettings()
         st.verbose = False
         sol = clarabel.DefaultSolver(Pee, qe, G, h, [clarabel.NonnegativeConeT(G.shape[0])], st).solve()
         if str(sol.status) not in ("Solved", "AlmostSolved"):
             return None
-        out = fixed.copy()
         out[ecols] = np.asarray(sol.x)
         return out
 
