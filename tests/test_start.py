@@ -58,7 +58,7 @@ def test_ranking_runs_duplicates_once_and_reports_the_margin():
 
     def short_run(Mh):
         calls.append(Mh)
-        return 1.0 + abs(Mh[0, 3])   # lower for the smaller x shift
+        return lambda n: 1.0 + abs(Mh[0, 3])   # lower for the smaller x shift
 
     A = np.eye(4)
     B = np.eye(4)
@@ -177,8 +177,33 @@ def test_close_scores_of_starts_far_apart_are_ambiguous_and_of_nearby_starts_not
     C = np.eye(4)
     C[0, 3] = 0.1                                       # the same rotation, shifted
     far = hypotheses.rank([hypotheses.Hypothesis("identity", A), hypotheses.Hypothesis("similarity", B)],
-                          lambda M: 1.0 + 0.01 * M[2, 1], diag=1.0)
+                          lambda M: lambda n: 1.0 + 0.01 * M[2, 1], diag=1.0)
     near = hypotheses.rank([hypotheses.Hypothesis("identity", A), hypotheses.Hypothesis("matches", C)],
-                           lambda M: 1.0 + 0.01 * M[0, 3], diag=1.0)
+                           lambda M: lambda n: 1.0 + 0.01 * M[0, 3], diag=1.0)
     assert far.ambiguous and far.summary()["ambiguous"] and far.runner_up_angle == pytest.approx(90.0)
     assert not near.ambiguous and near.margin < 0.1
+
+
+def test_runs_far_worse_after_the_probe_stop_there():
+    B = np.eye(4)
+    B[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]     # upside down
+    C = np.eye(4)
+    C[0, 3] = 0.1
+    steps = {}
+
+    def short_run(M):
+        def advance(n):
+            steps.setdefault(M[1, 1], []).append(n)
+            # the upside-down start: 3× the others at the probe; the shifted one ends best
+            return (3.0 if M[1, 1] < 0 else 1.0) - (0.1 * n if M[0, 3] else 0.05 * n)
+        return advance
+
+    cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis("similarity", B),
+             hypotheses.Hypothesis("matches", C)]
+    r = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=2.0))
+    assert r.best.name == "matches" and r.tried[1].iterations == 1 and r.tried[0].iterations == 4
+    assert steps[-1.0] == [1] and steps[1.0] == [1, 1, 4, 4]   # every probe first
+    assert r.margin == pytest.approx((1.0 - 0.2) / (1.0 - 0.4) - 1.0)
+    # with a looser prune every run goes on, and the ranking is the same
+    r2 = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=5.0))
+    assert r2.best.name == "matches" and r2.tried[1].iterations == 4

@@ -236,7 +236,8 @@ def _auto_landmarks(pmap):
 def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
     """Rank the identity, ``al`` and (with automatic landmarks) the landmarks' rotation and
     translation at the scale √(area T / area S) by a short bounded run each
-    (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets."""
+    (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets;
+    a run more than twice the best after one iteration stops there."""
     from ..mesh import hks as hks_mod
     from . import hypotheses
     from .hypotheses import SHORT_RUN
@@ -256,7 +257,14 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
         CV, CT, kind = _build_cage(SVh, S.F, short)
         cage = TetMesh(CV, CT)
         W = _embed(cage.V, cage.T, SVh, short, kind)
-        return run_icp(cage, W, matcher(W), short).history[-1]["fit_energy"]
+        match, state = matcher(W), None
+
+        def advance(n: int) -> float:   # the run continued to n iterations in all
+            nonlocal state
+            state = run_icp(cage, W, match, short, state=state, stop=n)
+            return state.history[-1]["fit_energy"]
+
+        return advance
 
     return hypotheses.rank(cands, short_run, metrics.bbox_diagonal(S.V))
 

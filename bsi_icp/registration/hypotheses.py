@@ -5,7 +5,9 @@ may fit its own upside-down copy more closely than itself. So each candidate sim
 scored by what bsi-ICP makes of it: a few iterations at a small bound (k ≤ 1.3) on a coarse
 cage, from S aligned by M_h, with the run's correspondences (and automatic landmarks, whose
 residuals a wrong hypothesis cannot remove). The score is the fit energy at the end of that run
-(the same normalized f_fit as the loop's, landmarks included); the lowest wins.
+(the same normalized f_fit as the loop's, landmarks included); the lowest wins. A run that
+scores above twice the best after its first iteration stops there (``ShortRun.prune``): an
+upside-down start scores about twenty times the right one on the camel gallop.
 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
@@ -36,6 +38,8 @@ class ShortRun:
     iterations: int = 4
     k_max: float = 1.3
     cage_tets: int = 1000
+    probe: int = 1        # every run's first iterations, after which the clearly worse stop
+    prune: float = 2.0    # a run scoring above this many times the best at the probe stops there
 
 
 SHORT_RUN = ShortRun()
@@ -44,12 +48,15 @@ SHORT_RUN = ShortRun()
 @dataclass
 class Hypothesis:
     """``name``, ``matrix (4, 4)`` [s R | t] source → rest-cage frame, ``score`` (the short run's
-    final fit energy; NaN until run) and ``same_as`` (the name of the candidate it duplicates)."""
+    fit energy after ``iterations``; NaN until run), ``probe_score`` (after the probe's
+    iterations) and ``same_as`` (the name of the candidate it duplicates)."""
 
     name: str
     matrix: np.ndarray
     score: float = float("nan")
     same_as: str | None = None
+    iterations: int = 0        # the iterations of its short run the score is after
+    probe_score: float = float("nan")
 
 
 @dataclass
@@ -78,7 +85,7 @@ class Ranking:
         return {"chosen": self.best.name, "margin": None if not np.isfinite(self.margin) else float(self.margin),
                 "runner_up_angle": self.runner_up_angle, "ambiguous": self.ambiguous,
                 "tried": [{"name": h.name, "score": None if not np.isfinite(h.score) else float(h.score),
-                           "same_as": h.same_as} for h in self.tried]}
+                           "iterations": h.iterations, "same_as": h.same_as} for h in self.tried]}
 
 
 def matches_similarity(X: np.ndarray, Y: np.ndarray, scale: float | None = None, trim: float = 2.5,
@@ -115,31 +122,55 @@ def _close(A: np.ndarray, B: np.ndarray, diag: float) -> bool:
     return _angle(A, B) < 2.0 and abs(ratio - 1) < 0.01 and np.linalg.norm(A[:3, 3] - B[:3, 3]) < 0.005 * diag
 
 
-def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], float], diag: float) -> Ranking:
-    """Score each distinct candidate by ``short_run(matrix) -> fit energy`` and choose the lowest.
+def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callable[[int], float]], diag: float,
+         settings: ShortRun | None = None) -> Ranking:
+    """Score each distinct candidate by its short run and choose the lowest score.
+
+    Every run first takes ``settings.probe`` iterations; those scoring above ``settings.prune``
+    times the best then stop (their score is the probe's), the others go on to
+    ``settings.iterations``.
 
     Parameters
     ----------
     candidates : the hypotheses, in order of preference on a tie
-    short_run : the short bounded run from S aligned by a (4, 4) matrix
+    short_run : ``short_run(matrix (4, 4))`` starts the short bounded run from S aligned by the
+        matrix and returns ``advance(n) -> fit energy`` after n iterations in all
     diag : the diagonal the translation tolerance of duplicates refers to
+    settings : the probe and prune settings (default ``SHORT_RUN``)
 
     Returns
     -------
     Ranking
     """
+    cfg = settings or SHORT_RUN
     out = Ranking(tried=list(candidates))
+    runs = {}
     for i, h in enumerate(out.tried):
         dup = next((g for g in out.tried[:i] if g.same_as is None and _close(g.matrix, h.matrix, diag)), None)
         if dup is not None:
-            h.same_as, h.score = dup.name, dup.score
+            h.same_as = dup.name
         elif len(candidates) > 1:
-            h.score = float(short_run(h.matrix))
+            runs[i] = short_run(h.matrix)
+            h.probe_score = h.score = float(runs[i](cfg.probe))
+            h.iterations = cfg.probe
+    if runs:
+        best = min(out.tried[i].probe_score for i in runs)
+        for i, advance in runs.items():
+            if out.tried[i].probe_score <= cfg.prune * best and cfg.iterations > cfg.probe:
+                out.tried[i].score, out.tried[i].iterations = float(advance(cfg.iterations)), cfg.iterations
+    for h in out.tried:
+        if h.same_as is not None:
+            dup = next(g for g in out.tried if g.name == h.same_as)
+            h.score, h.probe_score, h.iterations = dup.score, dup.probe_score, dup.iterations
     distinct = [i for i, h in enumerate(out.tried) if h.same_as is None]
     if len(distinct) > 1:
-        order = sorted(distinct, key=lambda i: (out.tried[i].score, i))
+        done = max(out.tried[i].iterations for i in distinct)
+        # the runs that went on, by their final score, then the stopped ones by their probe's
+        order = sorted(distinct, key=lambda i: (out.tried[i].iterations != done, out.tried[i].score, i))
         out.chosen = order[0]
-        best, second = out.tried[order[0]].score, out.tried[order[1]].score
-        out.margin = float(second / best - 1.0) if best > 0 else float("inf")
-        out.runner_up_angle = _angle(out.tried[order[0]].matrix, out.tried[order[1]].matrix)
+        a, b = out.tried[order[0]], out.tried[order[1]]
+        # a runner-up stopped at the probe is compared at the probe
+        first, second = (a.score, b.score) if b.iterations == a.iterations else (a.probe_score, b.probe_score)
+        out.margin = float(second / first - 1.0) if first > 0 else float("inf")
+        out.runner_up_angle = _angle(a.matrix, b.matrix)
     return out
