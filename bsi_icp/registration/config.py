@@ -35,7 +35,7 @@ class RegistrationConfig(StrictModel):
                              "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
                              "cells (the grid of twice the cell size, about a fifth of the tets), each fine tet inside "
                              "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
-    fine_iterations: int = Field(10, ge=1, description="iterations on the fine cage when cage_levels is 2")
+    fine_iterations: int = Field(5, ge=1, description="iterations on the fine cage when cage_levels is 2")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)
