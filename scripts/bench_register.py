@@ -12,7 +12,10 @@ ground-truth error, fit, distortion and flips of each, and the ratio amberg / ou
 ``--exact NAME`` adds a run of the human pair with an exact backend on the default run's cage.
 
     python scripts/bench_register.py [--data ../shared/data] [--pairs human jump_d03 jump_s005 teeth]
-        [--repeats 3] [--exact clarabel] [--skip-peer]
+        [--repeats 3] [--exact clarabel] [--skip-peer] [--profile out/profile]
+
+``--profile`` adds a pyinstrument profile of each pair's last run of ours (its wall time is then
+the profiled one's, slightly longer).
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-STAGES = ("align", "cage", "hks", "matching", "solve", "total")
+STAGES = ("correspondences", "hks", "align", "cage", "matching", "solve", "total")
+LABELS = {"correspondences": "corresp."}   # the automatic correspondences (mesh.fmap)
 
 
 def pairs(data: Path, which):
@@ -49,14 +53,23 @@ def pairs(data: Path, which):
     return out
 
 
-def run_ours(src, tgt, cfg: dict, gt, repeats: int):
+def run_ours(src, tgt, cfg: dict, gt, repeats: int, profile: Path | None = None):
     from bsi_icp.registration.api import register
 
     runs = []
-    for _ in range(repeats):
+    for i in range(repeats):
+        prof = None
+        if profile is not None and i == repeats - 1:   # the last run, after the first has loaded everything
+            from pyinstrument import Profiler
+
+            prof = Profiler(interval=0.005)
+            prof.start()
         t0 = time.perf_counter()
         res = register(src, tgt, cfg, ground_truth=gt)
         runs.append((time.perf_counter() - t0, res))
+        if prof is not None:
+            prof.stop()
+            profile.write_text(prof.output_text(unicode=False, color=False))
     walls = [w for w, _ in runs]
     wall = statistics.median(walls)
     res = min(runs, key=lambda r: abs(r[0] - wall))[1]
@@ -100,6 +113,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--exact", default=None, help="also run the human pair with this exact backend (clarabel, ...)")
     ap.add_argument("--skip-peer", action="store_true")
+    ap.add_argument("--profile", type=Path, default=None,
+                    help="write a pyinstrument profile (text) of each pair's last run of ours to PROFILE.PAIR.txt")
     args = ap.parse_args()
     todo = pairs(args.data, args.pairs)
     if not todo or not next(iter(todo.values()))[0].exists():
@@ -110,7 +125,8 @@ def main():
     jit_cache.announce_compiling()
     rows = {}
     for name, (src, tgt, cfg, lm, gt) in todo.items():
-        ours = run_ours(src, tgt, cfg, gt, args.repeats)
+        prof = None if args.profile is None else args.profile.with_name(f"{args.profile.name}.{name}.txt")
+        ours = run_ours(src, tgt, cfg, gt, args.repeats, prof)
         rows[(name, "ours")] = ours
         if args.exact and name == "human":
             import tempfile
@@ -131,7 +147,7 @@ def main():
             continue
         print(f"{pair:10s}{method:22s}{r['wall']:8.2f}{r['gt_mean']:9.4f}{r['fit_rms']:9.4f}{r['max_dist']:9.3f}"
               f"{str(r['flips']):>6s}{r['surface_folds']:6d}{str(r.get('iterations', '-')):>6s}")
-    print(f"\n{'pair':10s}" + "".join(f"{k:>9s}" for k in STAGES) + f"{'amberg':>9s}{'ratio':>8s}   (s; ours: median of "
+    print(f"\n{'pair':10s}" + "".join(f"{LABELS.get(k, k):>9s}" for k in STAGES) + f"{'amberg':>9s}{'ratio':>8s}   (s; ours: median of "
           f"{args.repeats}, its stages)")
     for (pair, method), r in rows.items():
         if method != "ours":
