@@ -109,7 +109,7 @@ def test_ctrl_c_writes_the_last_completed_iteration_and_exits_130(pair, tmp_path
     import bsi_icp.registration.icp as icp
     from bsi_icp.cli import main
 
-    cfg = dict(FAST, method="bsi")
+    cfg = dict(FAST, method="bsi", cage_levels=1)   # one cage: the reference's 2 iterations run on it too
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
     ref = register(*pair, dict(cfg, iterations=2), ground_truth="same-connectivity")   # 2 iterations, uninterrupted
     interrupt_call(icp, "algorithm2", 2)   # the third deformation step
