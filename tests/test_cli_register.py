@@ -100,3 +100,27 @@ def test_unwritable_output_folder_is_refused_before_the_work(command, good, tmp_
                     else [*args, "-o", str(tmp_path / "file" / "out")], capsys)
     assert code == 2 and len(err) == 1
     assert err[0].startswith("error:") and "file is a file, not a folder" in err[0] and "-o/--out" in err[0]
+
+
+def test_the_stages_before_the_loop_are_reported_with_the_progress_bar(tmp_path, capsys):
+    import yaml
+
+    from bsi_icp.mesh.shapes import bend, blob
+
+    V, F = blob(subdivisions=3)
+    save_surface(tmp_path / "s.ply", V, F)
+    save_surface(tmp_path / "t.ply", bend(V, curvature=0.3), F)
+    cfg = {"iterations": 3, "fine_iterations": 1, "cage_tets": 600, "hks_eigenpairs": 20, "auto_vertices": 300,
+           "auto_landmarks": 30}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    args = ["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--config", str(tmp_path / "c.yaml")]
+    with pytest.raises(SystemExit) as exc:
+        main(args + ["-o", str(tmp_path / "out")])
+    assert exc.value.code == 0
+    err = capsys.readouterr().err
+    for line in ("automatic correspondences", "landmarks", "alignment (similarity, then short bounded runs",
+                 "start: ", "cage: solid, "):
+        assert line in err, err
+    with pytest.raises(SystemExit):
+        main(args + ["-o", str(tmp_path / "quiet"), "-q"])
+    assert "cage: " not in capsys.readouterr().err

@@ -352,14 +352,22 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     TF = T.F if len(T.F) else None
     scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
 
+    say = _stage_lines(progress)
     pmap = None
     if cfg.auto_correspondences and lm is None and TF is not None:
         from ..mesh import fmap
 
+        say("automatic correspondences (functional map)")
         t0 = time.perf_counter()
         pmap = fmap.intrinsic_map(S.V, S.F, T.V, TF, vertices=cfg.auto_vertices, anchors=cfg.auto_landmarks)
         lm = _auto_landmarks(pmap)
         timings["correspondences"] = time.perf_counter() - t0
+        if lm is None:   # mesh.fmap rejects a mirrored map and one that keeps too few anchors
+            say(f"  no landmarks: the map is {'mirrored' if pmap.orientation_kept < 0.5 else 'not consistent'}; "
+                f"closest points alone ({timings['correspondences']:.1f} s)")
+        else:
+            say(f"  {len(lm)} landmarks, {100 * pmap.confident_fraction:.0f} % of the source confident "
+                f"({timings['correspondences']:.1f} s)")
 
     t0 = time.perf_counter()
     # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;
@@ -383,6 +391,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         return match
 
     t0 = time.perf_counter()
+    if cfg.align != "none":
+        say(f"alignment ({cfg.align}{', then short bounded runs from each start' if cfg.align_hypotheses else ''})")
     al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
     ranking = None
     if cfg.align_hypotheses and cfg.align != "none":
@@ -391,6 +401,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             al = align_mod.alignment_of(ranking.best.matrix, ranking.best.name, S.V, S.F, T.V, T.F, scene)
     SV = _apply(al.matrix, S.V)
     timings["align"] = time.perf_counter() - t0
+    if cfg.align != "none":
+        say(f"  start: {al.method} ({timings['align']:.1f} s)")
 
     t0 = time.perf_counter()
     levels = 1 if cfg.cage_file else cfg.cage_levels   # a given cage is used as it is
@@ -419,6 +431,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             W_fine = refine.refined_embedding(W, FV, FT, SV)
             parent = np.repeat(np.arange(len(CT)), 8)   # subdivide's children, 8 per parent in order
     timings["cage"] = time.perf_counter() - t0
+    say(f"cage: {cage_kind}, {cage.m} tets" + (f", then {fine.m} tets for the last {cfg.fine_iterations} "
+                                                f"iteration{'s' if cfg.fine_iterations > 1 else ''}"
+                                                if levels == 2 else "") + f" ({timings['cage']:.1f} s)")
 
     bar = _progress(progress, cfg)
     coarse_tets = None
@@ -539,6 +554,16 @@ def _ground_truth(spec, S, T):
     if len(G) != len(SV):
         raise InputError(f"{spec}: ground truth needs one point per source vertex ({len(SV)}), has {len(G)}")
     return G
+
+
+def _stage_lines(progress) -> Callable[[str], None]:
+    """With the progress bar (``progress`` True), a line on stderr as each stage before the ICP
+    loop starts and ends; otherwise nothing."""
+    if progress is not True:
+        return lambda msg: None
+    import sys
+
+    return lambda msg: print(msg, file=sys.stderr, flush=True)
 
 
 def _progress(progress, cfg):
