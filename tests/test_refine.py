@@ -99,6 +99,7 @@ def test_grid_cage_parents_contain_each_fine_tet_and_carry_the_map_exactly():
 
 
 def test_a_refined_cage_starts_with_its_parents_working_set():
+    from bsi_icp.registration import icp
     from bsi_icp.registration.icp import refined_warm
     from bsi_icp.sv.step import WarmStart, WorkingSet
 
@@ -107,6 +108,7 @@ def test_a_refined_cage_starts_with_its_parents_working_set():
     parent = np.array([2, 0, 0, 1])
     w = refined_warm(WarmStart(x=np.zeros(5), working=WorkingSet(m=3, tight=tight, band=band)), parent)
     assert w.working.m == 4 and w.x is None            # x: the refined cage's own start, set by the step
+    assert w.start_shift == icp.REFINED_START_SHIFT
     np.testing.assert_array_equal(w.working.tight, tight[:, parent])
     np.testing.assert_array_equal(w.working.band, [[False, True, True, True], [True, False, False, False]])
     assert refined_warm(WarmStart(), parent) is None and refined_warm(None, parent) is None

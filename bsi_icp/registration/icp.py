@@ -121,19 +121,27 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     return converged, fit_value, res.solver_state
 
 
+REFINED_START_SHIFT = 0.1   # the least eigenvalue the first fine step's starting slacks are raised to
+
+
 def refined_warm(warm, parent: np.ndarray):
     """The warm start of a step on a refined cage whose tet j lies in tet ``parent[j]`` of the
     cage ``warm`` was solved on: each fine tet's bounds start in the working set where its
-    parent's were (the carried map has the parent's Jacobian), measured at the new start x.
-    None when ``warm`` has no working set."""
+    parent's were (the carried map has the parent's Jacobian), measured at the new start x,
+    with the interior point's starting slacks raised to ``REFINED_START_SHIFT``. None when
+    ``warm`` has no working set."""
     from ..sv.step import WarmStart, WorkingSet
 
     ws = getattr(warm, "working", None)
     if ws is None:
         return None
     parent = np.asarray(parent, np.int64)
+    # the carried map puts every child of a tight parent on its bound: the interior point starts
+    # further inside (first fine step: 33 Newton iterations instead of 42 on camel 06 → 01, 24
+    # instead of 29 on the human pair; 0.5 gave 32 and 32)
     return WarmStart(working=WorkingSet(m=len(parent), tight=ws.tight[:, parent], band=ws.band[:, parent],
-                                        active=None if ws.active is None else ws.active[:, parent]))
+                                        active=None if ws.active is None else ws.active[:, parent]),
+                     start_shift=REFINED_START_SHIFT)
 
 
 def _commit(state: ICPState, new: ICPState, certificate: dict, raw, entry: dict, matching_s: float,

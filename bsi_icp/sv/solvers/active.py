@@ -339,6 +339,8 @@ class ActiveSetSolver:
         inner_warm = WarmStart(x=x_prev) if x_prev is not None else None
         if inner_warm is not None and mean_turn(problem, warm.R) > cfg.cold_turn:
             inner_warm.start_shift = 0.5
+        if inner_warm is not None and warm.start_shift is not None:   # the caller's floor wins
+            inner_warm.start_shift = warm.start_shift
         for outer in range(cfg.max_outer):
             # a bound kept on more than full_frac of its blocks: the relaxation becomes the full
             # problem (the factor then has the full pattern, and the other bound's LMIs cost less
