@@ -214,10 +214,12 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
         t1 = time.perf_counter()
         stage = state.stage
         tmpl = est.template(cage, fit * cfg.lambda_fit, cfg, stage, k_tet=k_tet)
-        res = algorithm2(tmpl.round, tmpl.initial_x(state.U), solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0)
+        # from the last step's working set: only the tightened tets' bounds are new
+        res = algorithm2(tmpl.round, tmpl.initial_x(state.U), solver, max_rounds=cfg.rounds, eps=0.0, ftol=0.0,
+                         warm=state.solver_state)
         t2 = time.perf_counter()
         new = ICPState(U=tmpl.U(res.x), scale=float(res.x[tmpl.layout.names["s"]][0]), k=stage.k,
-                       lambda_r=stage.lambda_r)
+                       lambda_r=stage.lambda_r, solver_state=res.solver_state)
         entry = _iteration_entry(n, est, new, cage, fit.value(new.U.ravel()), stats, t2 - t0, res)
         surf = W @ new.U
         mask = counter.new_folds(surf)
