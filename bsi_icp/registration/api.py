@@ -123,25 +123,27 @@ def _build_cage_levels(SV: np.ndarray, SF: np.ndarray, cfg: RegistrationConfig):
     return (*cells.parents().tets(), kind, cells.tets())
 
 
-def _barycentric_rows(CV: np.ndarray, CT: np.ndarray, P: np.ndarray) -> sp.csr_matrix:
-    """``B (len(P), len(CV))`` with ``B @ CV == P``: the barycentric rows of points inside the cage."""
+def _in_coarse(CV: np.ndarray, CT: np.ndarray, P: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(tet (len(P),), bary (len(P), 4))``: the coarse cage's tet holding each point of the fine
+    cage ``P`` (its ``what``), which nesting guarantees; MeshError for any outside."""
     from ..mesh import embedding
 
     tet, bary = embedding.locate(CV, CT, P, tol=1e-9)
     if (tet < 0).any():
-        raise MeshError(f"{int((tet < 0).sum())} vertices of the fine cage are outside the coarse one")
+        raise MeshError(f"{int((tet < 0).sum())} {what} of the fine cage are outside the coarse one")
+    return tet, bary
+
+
+def _barycentric_rows(CV: np.ndarray, CT: np.ndarray, P: np.ndarray) -> sp.csr_matrix:
+    """``B (len(P), len(CV))`` with ``B @ CV == P``: the barycentric rows of points inside the cage."""
+    tet, bary = _in_coarse(CV, CT, P, "vertices")
     rows = np.repeat(np.arange(len(P)), 4)
     return sp.csr_matrix((bary.ravel(), (rows, CT[tet].ravel())), shape=(len(P), len(CV)))
 
 
 def _parent_tets(CV: np.ndarray, CT: np.ndarray, FV: np.ndarray, FT: np.ndarray) -> np.ndarray:
     """``(len(FT),)``: the tet of the coarse cage (CV, CT) that holds each fine tet's centroid."""
-    from ..mesh import embedding
-
-    tet, _ = embedding.locate(CV, CT, FV[FT].mean(axis=1), tol=1e-9)
-    if (tet < 0).any():
-        raise MeshError(f"{int((tet < 0).sum())} tets of the fine cage are outside the coarse one")
-    return tet
+    return _in_coarse(CV, CT, FV[FT].mean(axis=1), "tets")[0]
 
 
 def _embed(CV: np.ndarray, CT: np.ndarray, SV: np.ndarray, cfg: RegistrationConfig, kind: str):
