@@ -155,3 +155,16 @@ def test_coarse_to_fine_ends_on_the_refined_cage_within_the_bound(pair, tmp_path
     assert per["flipped"].sum() == 0
     assert per["scaled_isometric"].max() <= cfg["k_max"] * (1 + 1e-6)
     assert m["gt_mean"] < 0.6 * m["gt_initial_mean"]
+
+
+def test_the_stopping_test_ends_the_last_cages_iterations_only(pair):
+    """k reaches k_max = 1.3 at iteration 2. A tolerance of 1 counts every iteration after that
+    as flat: one cage stops after iteration 2; with two cages the coarse one still runs its 6
+    iterations and the fine one stops after its second (the first that has a predecessor)."""
+    cfg = dict(FAST, method="bsi", iterations=12, tolerance=1.0)
+    one = register(*pair, dict(cfg, cage_levels=1)).metrics
+    two = register(*pair, dict(cfg, cage_levels=2, fine_iterations=6)).metrics
+    assert one["iterations"] == 3
+    assert two["iterations"] == 6 + 2 and two["coarse_cage_tets"] is not None
+    tight = register(*pair, dict(cfg, cage_levels=1, tolerance=0.0, iterations=6)).metrics
+    assert tight["iterations"] > 3   # the distance still falls after k reaches k_max

@@ -263,7 +263,7 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
 
         def advance(n: int) -> float:   # the run continued to n iterations in all
             nonlocal state
-            state = run_icp(cage, W, match, short, state=state, stop=n)
+            state = run_icp(cage, W, match, short, state=state, stop=n, converge=False)   # scored after n
             return state.history[-1]["fit_energy"]
 
         return advance
@@ -434,14 +434,16 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             parent = np.repeat(np.arange(len(CT)), 8)   # subdivide's children, 8 per parent in order
     timings["cage"] = time.perf_counter() - t0
     say(f"cage: {cage_kind}, {cage.m} tets" + (f", then {fine.m} tets for the last {cfg.fine_iterations} "
-                                                f"iteration{'s' if cfg.fine_iterations > 1 else ''}"
+                                                f"iteration{'s' if cfg.fine_iterations > 1 else ''} at most"
                                                 if levels == 2 else "") + f" ({timings['cage']:.1f} s)")
 
     bar = _progress(progress, cfg)
     coarse_tets = None
     stop = max(1, cfg.iterations - cfg.fine_iterations) if levels == 2 else None
+    # the stopping test ends the last cage's iterations only: on the human pair, coarse
+    # iterations past a flat fit still remove folds that fold repair would otherwise take
     state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
-                    keep_on_interrupt=keep_on_interrupt, stop=stop)
+                    keep_on_interrupt=keep_on_interrupt, stop=stop, converge=levels == 1)
     if levels == 2 and state.interrupted is None:
         # the refined cage's vertices where the coarse map puts them: the same map, so within the bound
         coarse_tets = int(cage.m)

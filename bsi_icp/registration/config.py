@@ -35,7 +35,7 @@ class RegistrationConfig(StrictModel):
                              "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
                              "cells (the grid of twice the cell size, about a fifth of the tets), each fine tet inside "
                              "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
-    fine_iterations: int = Field(5, ge=1, description="iterations on the fine cage when cage_levels is 2")
+    fine_iterations: int = Field(3, ge=1, description="iterations on the fine cage when cage_levels is 2")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)
@@ -45,7 +45,8 @@ class RegistrationConfig(StrictModel):
     # --- ICP loop
     iterations: int = Field(30, ge=1)
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
-    tolerance: float = Field(1e-5, ge=0, description="stop when the fit improves by less (relative)")
+    tolerance: float = Field(3e-3, ge=0, description="the last cage's iterations stop once the schedule is complete "
+                             "and the mean closest-point distance improves by less than this (relative) in an iteration")
     lambda_fit: float = Field(1.0, gt=0)
     lambda_smooth: float = Field(1e-4, ge=0, description="aaap weight")
     hks_weights: bool = True

@@ -53,7 +53,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
             cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
             surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None,
             keep_on_interrupt: bool = False, state: ICPState | None = None,
-            stop: int | None = None) -> ICPState:
+            stop: int | None = None, converge: bool = True) -> ICPState:
     """Run the ICP loop of ``cfg.method`` on the cage.
 
     ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
@@ -63,33 +63,40 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     ``interrupted`` set to the iteration it stopped; otherwise it propagates.
     ``state``: continue from this state (its ``U`` on this cage, its history counting the
     iterations done) instead of the rest pose; ``stop``: end before this iteration (default
-    ``cfg.iterations``) or once converged.
+    ``cfg.iterations``), or once converged when ``converge`` (the stopping test of
+    :func:`_iteration`).
     """
     state = ICPState(U=cage.V.copy()) if state is None else state
     est = estimation(cfg.method)
     solver = est.solver(cfg)
-    prev_fit, warm = None, state.solver_state
+    prev_dist, warm = None, state.solver_state
     fold_counter = folds.FoldCounter(rest_surface, surface_faces) \
         if surface_faces is not None and rest_surface is not None else None
     for n in range(len(state.history), cfg.iterations if stop is None else min(stop, cfg.iterations)):
         try:
-            done, prev_fit, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_fit, warm, progress,
-                                              surface_faces, rest_surface, fold_counter)
+            done, prev_dist, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_dist, warm,
+                                               progress, surface_faces, rest_surface, fold_counter)
         except KeyboardInterrupt:
             if not (keep_on_interrupt and state.history):
                 raise
             state.interrupted = len(state.history)   # the first iteration not completed
             break
-        if done:
+        if done and converge:
             state.converged = True
             break
     return state
 
 
-def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, prev_fit, warm, progress,
+def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, prev_dist, warm, progress,
                surface_faces, rest_surface, fold_counter):
     """One matching + deformation step; ``state`` is changed only once the step is complete.
-    Returns (converged, the fit value, the solver's warm state)."""
+    Returns (converged, the mean matched distance, the solver's warm state).
+
+    Converged: the schedule is complete (k at k_max, or λ_r at λ_r_min) and the mean
+    closest-point distance of this iteration's matching (``stats["mean_distance"]``, before
+    its step) is less than ``cfg.tolerance`` (relative) below the last iteration's; a larger
+    distance counts as no improvement. Not the fit energy: it also falls as the landmark
+    weights fade."""
     t0 = time.perf_counter()
     surf = W @ state.U
     fit, stats, raw = match(surf, n)
@@ -115,10 +122,11 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
         entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
         entry["surface_folds"] = fold_counter.count(deformed)
     _commit(state, new, certificate, raw, entry, t1 - t0, t2 - t1, progress)
-    converged = (prev_fit is not None and est.at_end_of_schedule(cfg, state.stage)
-                 and abs(prev_fit - fit_value) <= cfg.tolerance * max(prev_fit, 1e-300))
+    dist = float(stats.get("mean_distance", fit_value))
+    converged = (prev_dist is not None and est.at_end_of_schedule(cfg, state.stage)
+                 and prev_dist - dist <= cfg.tolerance * max(prev_dist, 1e-300))
     # duals carry over: the cones change little between iterations
-    return converged, fit_value, res.solver_state
+    return converged, dist, res.solver_state
 
 
 REFINED_START_SHIFT = 0.1   # the least eigenvalue the first fine step's starting slacks are raised to
