@@ -352,31 +352,42 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         cage_file = load_tetmesh(cfg.cage_file)
 
     TF = T.F if len(T.F) else None
-    scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
-
     say = _stage_lines(progress)
-    pmap = None
+    pmap, pending = None, None
     if cfg.auto_correspondences and lm is None and TF is not None:
         from ..mesh import fmap
+        from .background import Background
 
-        say("automatic correspondences (functional map)")
+        # forked before the stages below start any thread pool; none of them needs the map
+        pending = Background(fmap.intrinsic_map, S.V, S.F, T.V, TF, vertices=cfg.auto_vertices,
+                             anchors=cfg.auto_landmarks)
+        say("automatic correspondences (functional map" + (", in a second process)" if pending.forked else ")"))
+    try:
+        scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
         t0 = time.perf_counter()
-        pmap = fmap.intrinsic_map(S.V, S.F, T.V, TF, vertices=cfg.auto_vertices, anchors=cfg.auto_landmarks)
-        lm = _auto_landmarks(pmap)
-        timings["correspondences"] = time.perf_counter() - t0
-        if lm is None:   # mesh.fmap rejects a mirrored map and one that keeps too few anchors
-            say(f"  no landmarks: the map is {'mirrored' if pmap.orientation_kept < 0.5 else 'not consistent'}; "
-                f"closest points alone ({timings['correspondences']:.1f} s)")
-        else:
-            say(f"  {len(lm)} landmarks, {100 * pmap.confident_fraction:.0f} % of the source confident "
-                f"({timings['correspondences']:.1f} s)")
-
-    t0 = time.perf_counter()
-    # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;
-    # one common time grid, so that the two signatures are comparable
-    hS, hT = hks_mod.hks_pair(S.V, S.F, T.V, TF, n_times=cfg.hks_times, k=cfg.hks_eigenpairs,
-                              vertices=cfg.hks_vertices)
-    timings["hks"] = time.perf_counter() - t0
+        # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;
+        # one common time grid, so that the two signatures are comparable
+        hS, hT = hks_mod.hks_pair(S.V, S.F, T.V, TF, n_times=cfg.hks_times, k=cfg.hks_eigenpairs,
+                                  vertices=cfg.hks_vertices)
+        timings["hks"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if cfg.align != "none":
+            say(f"alignment ({cfg.align}{', then short bounded runs from each start' if cfg.align_hypotheses else ''})")
+        al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
+        t_align = time.perf_counter() - t0
+        if pending is not None:
+            pmap = pending.result()
+            lm = _auto_landmarks(pmap)
+            timings["correspondences"] = pmap.seconds   # its own time, beside the stages above when forked
+            if lm is None:   # mesh.fmap rejects a mirrored map and one that keeps too few anchors
+                say(f"  no landmarks: the map is {'mirrored' if pmap.orientation_kept < 0.5 else 'not consistent'}; "
+                    f"closest points alone ({pmap.seconds:.1f} s)")
+            else:
+                say(f"  {len(lm)} landmarks, {100 * pmap.confident_fraction:.0f} % of the source confident "
+                    f"({pmap.seconds:.1f} s)")
+    finally:
+        if pending is not None:
+            pending.close()
 
     opts = corr_mod.CorrespondenceOptions(
         hks_weights=cfg.hks_weights, reject_distance=cfg.reject_distance, max_angle=cfg.reject_angle,
@@ -393,16 +404,13 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         return match
 
     t0 = time.perf_counter()
-    if cfg.align != "none":
-        say(f"alignment ({cfg.align}{', then short bounded runs from each start' if cfg.align_hypotheses else ''})")
-    al = align_mod.align(S.V, S.F, T.V, T.F, method=cfg.align, seed=cfg.seed, target_index=scene)
     ranking = None
     if cfg.align_hypotheses and cfg.align != "none":
         ranking = _rank_alignments(al, S, T, lm if pmap is not None else None, cfg, matcher)
         if ranking.best.name != cfg.align:
             al = align_mod.alignment_of(ranking.best.matrix, ranking.best.name, S.V, S.F, T.V, T.F, scene)
     SV = _apply(al.matrix, S.V)
-    timings["align"] = time.perf_counter() - t0
+    timings["align"] = t_align + time.perf_counter() - t0
     if cfg.align != "none":
         say(f"  start: {al.method} ({timings['align']:.1f} s)")
 
