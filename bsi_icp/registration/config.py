@@ -46,7 +46,10 @@ class RegistrationConfig(StrictModel):
     iterations: int = Field(30, ge=1)
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
     tolerance: float = Field(3e-3, ge=0, description="the last cage's iterations stop once the schedule is complete "
-                             "and the mean closest-point distance improves by less than this (relative) in an iteration")
+                             "and for `patience` iterations the mean closest-point distance has come within this "
+                             "(relative) of its least value, or above it")
+    patience: int = Field(3, ge=1, description="iterations in a row without an improvement of `tolerance` that end "
+                          "the last cage's iterations")
     lambda_fit: float = Field(1.0, gt=0)
     lambda_smooth: float = Field(1e-4, ge=0, description="aaap weight")
     hks_weights: bool = True

@@ -63,40 +63,43 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     ``interrupted`` set to the iteration it stopped; otherwise it propagates.
     ``state``: continue from this state (its ``U`` on this cage, its history counting the
     iterations done) instead of the rest pose; ``stop``: end before this iteration (default
-    ``cfg.iterations``), or once converged when ``converge`` (the stopping test of
-    :func:`_iteration`).
+    ``cfg.iterations``), or once converged when ``converge``.
+
+    Converged: the schedule is complete (k at k_max, or λ_r at λ_r_min) and in each of the
+    last ``cfg.patience`` iterations the mean closest-point distance of the matching
+    (``stats["mean_distance"]``, before its step) came within ``cfg.tolerance`` (relative) of
+    the least one seen so far, or above it. Several iterations, because the distance may rise
+    for one as matches move along the target while the map still improves; not the fit
+    energy, which also falls as the landmark weights fade.
     """
     state = ICPState(U=cage.V.copy()) if state is None else state
     est = estimation(cfg.method)
     solver = est.solver(cfg)
-    prev_dist, warm = None, state.solver_state
+    best, stalled, warm = None, 0, state.solver_state
     fold_counter = folds.FoldCounter(rest_surface, surface_faces) \
         if surface_faces is not None and rest_surface is not None else None
     for n in range(len(state.history), cfg.iterations if stop is None else min(stop, cfg.iterations)):
         try:
-            done, prev_dist, warm = _iteration(n, state, cage, W, match, cfg, est, solver, prev_dist, warm,
-                                               progress, surface_faces, rest_surface, fold_counter)
+            dist, warm = _iteration(n, state, cage, W, match, cfg, est, solver, warm,
+                                    progress, surface_faces, rest_surface, fold_counter)
         except KeyboardInterrupt:
             if not (keep_on_interrupt and state.history):
                 raise
             state.interrupted = len(state.history)   # the first iteration not completed
             break
-        if done and converge:
+        flat = best is not None and dist > best * (1.0 - cfg.tolerance)
+        stalled = stalled + 1 if flat and est.at_end_of_schedule(cfg, state.stage) else 0
+        best = dist if best is None else min(best, dist)
+        if converge and stalled >= cfg.patience:
             state.converged = True
             break
     return state
 
 
-def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, prev_dist, warm, progress,
+def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver, warm, progress,
                surface_faces, rest_surface, fold_counter):
     """One matching + deformation step; ``state`` is changed only once the step is complete.
-    Returns (converged, the mean matched distance, the solver's warm state).
-
-    Converged: the schedule is complete (k at k_max, or λ_r at λ_r_min) and the mean
-    closest-point distance of this iteration's matching (``stats["mean_distance"]``, before
-    its step) is less than ``cfg.tolerance`` (relative) below the last iteration's; a larger
-    distance counts as no improvement. Not the fit energy: it also falls as the landmark
-    weights fade."""
+    Returns (the mean matched distance of its matching, the solver's warm state)."""
     t0 = time.perf_counter()
     surf = W @ state.U
     fit, stats, raw = match(surf, n)
@@ -122,11 +125,8 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
         entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
         entry["surface_folds"] = fold_counter.count(deformed)
     _commit(state, new, certificate, raw, entry, t1 - t0, t2 - t1, progress)
-    dist = float(stats.get("mean_distance", fit_value))
-    converged = (prev_dist is not None and est.at_end_of_schedule(cfg, state.stage)
-                 and prev_dist - dist <= cfg.tolerance * max(prev_dist, 1e-300))
     # duals carry over: the cones change little between iterations
-    return converged, dist, res.solver_state
+    return float(stats.get("mean_distance", fit_value)), res.solver_state
 
 
 REFINED_START_SHIFT = 0.1   # the least eigenvalue the first fine step's starting slacks are raised to
