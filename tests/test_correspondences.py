@@ -8,7 +8,7 @@ from bsi_icp.errors import ConfigError, InputError
 from bsi_icp.mesh.cage import enclosing_cage
 from bsi_icp.mesh.embedding import barycentric_embedding
 from bsi_icp.mesh.hks import hks_pair
-from bsi_icp.registration.correspondences import (CorrespondenceOptions, correspondences, hks_weights,
+from bsi_icp.registration.correspondences import (CorrespondenceOptions, Landmarks, correspondences, hks_weights,
                                                   load_landmarks, target_index)
 
 
@@ -81,6 +81,42 @@ def test_landmarks_file_and_decay(tmp_path):
     c = correspondences(SV, SF, SV, SF, target_index(SV, SF), options=opts, iteration=2)
     np.testing.assert_allclose(c.lm_w, 2.5)
     assert c.energy(SV) == pytest.approx(2.5 * (np.sum((SV[0] - SV[3]) ** 2) + np.sum((SV[5] - [0.1, 0.2, 0.3]) ** 2)))
+
+
+def test_trimmed_landmarks_leave_the_far_ones_out_from_their_iteration():
+    """Nine landmarks on their own vertex (residual 0.02 ... 0.1) and one 1.0 away: from
+    ``landmark_trim_from`` on, the one beyond 2 × the median residual and the floor is left
+    out of the pairs and the energy; below the floor it stays."""
+    SV, SF = sphere(8)
+    src = np.arange(10)
+    tgt = SV[src] + np.linspace(0.02, 0.1, 10)[:, None] * [1.0, 0, 0]
+    tgt[7] = SV[7] + [0.0, 0.0, 1.0]
+    lm = Landmarks(src, tgt, np.full(10, -1))
+    idx = target_index(SV, SF)
+
+    def run(iteration, floor=0.0):
+        opts = CorrespondenceOptions(landmarks=lm, landmark_trim=2.0, landmark_trim_from=3, landmark_trim_floor=floor)
+        return correspondences(SV, SF, SV, SF, idx, options=opts, iteration=iteration)
+
+    before, after = run(2), run(3)
+    assert len(before.lm_src) == 10 and "landmarks_trimmed" not in before.stats
+    assert 7 not in after.lm_src and len(after.lm_src) == 9 and after.stats["landmarks_trimmed"] == 1
+    assert after.stats["landmarks"] == 9
+    assert before.energy(SV) - after.energy(SV) == pytest.approx(1.0)   # the far one's ‖s − t‖² with weight 1
+    assert len(run(3, floor=1.5).lm_src) == 10
+    with pytest.raises(ConfigError, match="landmark_trim"):
+        CorrespondenceOptions(landmark_trim=1.0)
+
+
+def test_landmarks_are_trimmed_from_where_the_schedule_ends():
+    """bsi: k = 1 + (n + 1) Δ reaches k_max at n = (k_max − 1) / Δ − 1."""
+    from bsi_icp.registration.api import _schedule_end
+    from bsi_icp.registration.config import RegistrationConfig
+
+    assert _schedule_end(RegistrationConfig()) == 14                      # k_max 2.5, Δ 0.1
+    assert _schedule_end(RegistrationConfig(k_max=2.0, delta=0.2)) == 4
+    assert _schedule_end(RegistrationConfig(iterations=5)) == 5           # not reached: fold repair's iterations only
+    assert _schedule_end(RegistrationConfig(method="baseline")) == 21     # 0.1 / 1.3^n ≤ 5e-4
 
 
 @pytest.mark.parametrize("text, msg", [

@@ -74,6 +74,10 @@ class RegistrationConfig(StrictModel):
                                        "alignment hypothesis")
     auto_landmarks: int = Field(200, ge=3, description="anchors of the automatic map's geodesic test (farthest "
                                 "point sampling); the consistent ones become the landmarks")
+    auto_landmark_trim: Optional[float] = Field(None, gt=1.0, description="from the iteration where the "
+                                                "schedule ends (bsi: k = k_max) on, an automatic landmark whose "
+                                                "residual exceeds this many times the median one and 2 % of the "
+                                                "target's diagonal is left out of that iteration (null: keep all)")
     auto_vertices: int = Field(1500, ge=100, description="the automatic map runs on copies of S and T decimated "
                                "to about this many vertices")
     # --- solver

@@ -7,7 +7,11 @@ Per ICP iteration (paper eq. 16):
 * p = Φ(S) vertex i = (W U)_i, p' its exact closest point on T (fixed this iteration);
 * q a vertex of T, q' = Σ_k β_k Φ(S)[f_k] its closest point on the deformed triangle f, with
   β fixed this iteration so q' = Σ_k β_k (W U)_{f_k} stays linear in U;
-* landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l.
+* landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l. With
+  ``landmark_trim`` (the automatic landmarks), from iteration ``landmark_trim_from`` on a
+  landmark whose residual ‖s_l − t_l‖ exceeds both ``landmark_trim`` × the median residual
+  and ``landmark_trim_floor`` is left out of that iteration: a bounded map that has followed the landmarks for a few
+  iterations cannot reach the inconsistent ones.
 
 Weights: w = exp(−‖h(x) − h(x')‖² / σ²) with h the scale-normalized HKS (hks.py), h(x') interpolated
 barycentrically, σ the median of ‖h(x) − h(x')‖ over the pairs of that direction. Optional
@@ -99,6 +103,9 @@ class CorrespondenceOptions:
     landmarks: Landmarks | None = None
     landmark_weight: float = 1.0     # weight of each landmark pair at iteration 0
     landmark_decay: float = 1.0      # weight at iteration n: landmark_weight · decay^n
+    landmark_trim: float | None = None   # × median landmark residual; None: keep all
+    landmark_trim_from: int = 3      # the first iteration the trim applies to
+    landmark_trim_floor: float = 0.0   # residuals up to this distance are always kept
 
     def __post_init__(self):
         if not (self.forward or self.backward):
@@ -109,6 +116,8 @@ class CorrespondenceOptions:
             raise ConfigError(f"correspondences.max_angle must be in (0, 180], got {self.max_angle}")
         if self.landmark_weight < 0 or not 0 < self.landmark_decay <= 1:
             raise ConfigError("correspondences: landmark_weight must be >= 0 and landmark_decay in (0, 1]")
+        if self.landmark_trim is not None and not self.landmark_trim > 1:
+            raise ConfigError(f"correspondences.landmark_trim must be > 1, got {self.landmark_trim}")
 
 
 # -------------------------------------------------------------------------------- result
@@ -195,6 +204,13 @@ def _keep(dist, cosang, opts):
     return keep, rej_d, rej_a
 
 
+def landmark_kept(P: np.ndarray, lm: Landmarks, trim: float, floor: float = 0.0) -> np.ndarray:
+    """``(L,)`` bool: the landmarks whose residual ‖P[s_l] − t_l‖ is at most ``trim`` times
+    the median residual or at most ``floor``, for the deformed source ``P (n_S, 3)``."""
+    r = np.linalg.norm(P[lm.source] - lm.target, axis=1)
+    return r <= max(trim * np.median(r), floor)
+
+
 def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_F: np.ndarray | None,
                     T_scene: SurfaceIndex | None = None, hks_S: np.ndarray | None = None,
                     hks_T: np.ndarray | None = None, options: CorrespondenceOptions | None = None,
@@ -247,7 +263,13 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     lm = opts.landmarks
     if lm is not None and len(lm) and opts.landmark_weight > 0:
         lw = opts.landmark_weight * opts.landmark_decay ** iteration
-        lm_t = (lm.source, lm.target, np.full(len(lm), lw))
+        keep = landmark_kept(P, lm, opts.landmark_trim, opts.landmark_trim_floor) if (opts.landmark_trim is not None
+                                                           and iteration >= opts.landmark_trim_from) else None
+        if keep is None:
+            lm_t = (lm.source, lm.target, np.full(len(lm), lw))
+        else:
+            lm_t = (lm.source[keep], lm.target[keep], np.full(int(keep.sum()), lw))
+            st["landmarks_trimmed"] = int(len(lm) - keep.sum())
     else:
         lm_t = (ei, empty3, np.zeros(0))
     d = np.concatenate(dists) if dists else np.zeros(0)

@@ -3,7 +3,9 @@
 # one of its edges) contains every vertex, so the bound covers the whole surface. Coarse to
 # fine: 7 iterations on the parent cells (about 1 600 tets), the last 3 on the 8 000-tet cage;
 # k reaches k_max after 5 of the 10 iterations (delta 0.2). Add --landmarks FILE for large
-# articulations. Measured in docs/guarantee.md.
+# articulations. Without a landmark file, the automatic landmarks the map at k = 2 leaves more
+# than twice the median residual away are left out (auto_landmark_trim): jump s005 gt 0.0283
+# instead of 0.0339. Measured in docs/guarantee.md and docs/registration.md.
 method: bsi
 align: none
 cage: solid
@@ -17,3 +19,4 @@ k_max: 2.0
 delta: 0.2
 lambda_fit: 1.0
 lambda_smooth: 0.0001
+auto_landmark_trim: 2.0
