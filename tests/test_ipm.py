@@ -34,6 +34,32 @@ def test_ipm_warm_start_from_a_solution_is_as_good():
     assert again.objective == pytest.approx(first.objective, rel=1e-7, abs=1e-10)
 
 
+def test_scipy_blas_runs_one_thread_inside_a_solve_and_is_restored_after(monkeypatch):
+    """BLAS threads beside the compiled kernels' only contend for the cores: each solve runs
+    scipy's OpenBLAS at one thread, through a controller kept between solves."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return {d["filepath"]: d["num_threads"] for d in threadpool_info() if d["prefix"] == "libscipy_openblas"}
+
+    before = blas_threads()
+    if not before:
+        pytest.skip("no scipy OpenBLAS loaded")
+    seen = []
+    inner = IPMSolver._solve
+
+    def spy(self, problem, warm):
+        seen.append(blas_threads())
+        return inner(self, problem, warm)
+
+    monkeypatch.setattr(IPMSolver, "_solve", spy)
+    p = instance("aaap", Space("bsi", 1.2))
+    for _ in range(2):   # the second solve through the kept controller
+        get_solver("ipm").solve(p)
+    assert len(seen) == 2 and all(set(s.values()) == {1} for s in seen)
+    assert blas_threads() == before
+
+
 def test_round_robin_orders_every_pair_once_in_disjoint_rounds():
     import itertools
 

@@ -112,6 +112,26 @@ class IPMInfo(SolveInfo):
     factor: str | None = None
 
 
+_POOLS = None
+
+
+def _blas_pools():
+    """threadpoolctl's controller of the loaded thread pools, kept once scipy.linalg (which
+    loads scipy's OpenBLAS) is imported: a scan of the loaded libraries took 2-4 ms, once per
+    step solve, 0.2 s of a registration of the human test pair under pyinstrument."""
+    global _POOLS
+    import sys
+
+    from threadpoolctl import ThreadpoolController
+
+    if _POOLS is not None:
+        return _POOLS
+    pools = ThreadpoolController()
+    if "scipy.linalg" in sys.modules:   # before, scanned again next time
+        _POOLS = pools
+    return pools
+
+
 class IPMSolver:
     """``solve(problem, warm=None) -> StepResult``: the structured primal-dual interior point.
 
@@ -144,7 +164,6 @@ class IPMSolver:
         # The compiled kernels use numba's threads; BLAS threads beside them (einsum, SuperLU)
         # only contend for the same cores.
         import numba
-        from threadpoolctl import threadpool_limits
 
         from . import spd
 
@@ -156,7 +175,7 @@ class IPMSolver:
         want = threads if threads is not None else (1 if small else before)
         numba.set_num_threads(max(1, min(int(want), numba.config.NUMBA_NUM_THREADS)))
         try:
-            with threadpool_limits(limits={"libscipy_openblas": 1}):
+            with _blas_pools().limit(limits={"libscipy_openblas": 1}):
                 try:
                     return self._solve(problem, warm)
                 except SolverError:
