@@ -10,8 +10,8 @@ Per ICP iteration (paper eq. 16):
 * landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l. With
   ``landmark_trim`` (the automatic landmarks), from iteration ``landmark_trim_from`` on a
   landmark whose residual ‖s_l − t_l‖ exceeds both ``landmark_trim`` × the median residual
-  and ``landmark_trim_floor`` is left out of that iteration: a bounded map that has followed the landmarks for a few
-  iterations cannot reach the inconsistent ones.
+  and ``landmark_trim_floor`` is left out of that iteration: a bounded map that has followed
+  the landmarks with all its freedom cannot reach the inconsistent ones.
 
 Weights: w = exp(−‖h(x) − h(x')‖² / σ²) with h the scale-normalized HKS (hks.py), h(x') interpolated
 barycentrically, σ the median of ‖h(x) − h(x')‖ over the pairs of that direction. Optional
@@ -263,8 +263,9 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     lm = opts.landmarks
     if lm is not None and len(lm) and opts.landmark_weight > 0:
         lw = opts.landmark_weight * opts.landmark_decay ** iteration
-        keep = landmark_kept(P, lm, opts.landmark_trim, opts.landmark_trim_floor) if (opts.landmark_trim is not None
-                                                           and iteration >= opts.landmark_trim_from) else None
+        keep = None
+        if opts.landmark_trim is not None and iteration >= opts.landmark_trim_from:
+            keep = landmark_kept(P, lm, opts.landmark_trim, opts.landmark_trim_floor)
         if keep is None:
             lm_t = (lm.source, lm.target, np.full(len(lm), lw))
         else:
