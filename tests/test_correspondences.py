@@ -110,7 +110,7 @@ def test_trimmed_landmarks_leave_the_far_ones_out_from_their_iteration():
 
 def test_landmarks_are_trimmed_from_where_the_schedule_ends():
     """bsi: k = 1 + (n + 1) Δ reaches k_max at n = (k_max − 1) / Δ − 1."""
-    from bsi_icp.registration.api import _schedule_end
+    from bsi_icp.registration.estimation import schedule_end as _schedule_end
     from bsi_icp.registration.config import RegistrationConfig
 
     assert _schedule_end(RegistrationConfig()) == 14                      # k_max 2.5, Δ 0.1

@@ -29,7 +29,7 @@ from .. import metrics
 from ..errors import ConfigError, InputError, MeshError
 from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
-from .estimation import Stage, estimation
+from .estimation import estimation, schedule_end
 from .guarantee import bound_of, certify, surface_measures
 from .icp import refined_warm, repair_folds, run_icp
 from .result import RegistrationResult
@@ -226,20 +226,9 @@ def _file_landmarks(lm, path, S, mf):
 
 
 # automatic landmarks the map leaves within this fraction of the target's diagonal are never
-# trimmed: on a pair with consistent landmarks the median residual is small early on
+# trimmed: on a pair with consistent landmarks the median residual is small early on; they
+# are trimmed from where the schedule ends (estimation.schedule_end)
 AUTO_LANDMARK_FLOOR = 0.02
-
-
-def _schedule_end(cfg: RegistrationConfig) -> int:
-    """The first ICP iteration whose stage is the schedule's last (bsi: k = k_max): the
-    automatic landmarks are trimmed from there, once the map has all its freedom to follow
-    the consistent ones (on the camel gallop the legs' landmarks are far from reach at
-    k = 1.4)."""
-    est = estimation(cfg.method)
-    n, stage = 0, Stage(1.0, cfg.lambda_r_max)
-    while n < cfg.iterations and not est.at_end_of_schedule(cfg, est.stage(cfg, n, stage)):
-        n += 1
-    return n
 
 
 def _auto_landmarks(pmap):
@@ -412,7 +401,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         normalize=True, landmarks=lm, landmark_weight=cfg.landmark_weight / max(len(lm), 1) if lm else 0.0,
         landmark_decay=cfg.landmark_decay,
         landmark_trim=cfg.auto_landmark_trim if pmap is not None and lm is not None else None,
-        landmark_trim_floor=AUTO_LANDMARK_FLOOR * diag, landmark_trim_from=_schedule_end(cfg))
+        landmark_trim_floor=AUTO_LANDMARK_FLOOR * diag, landmark_trim_from=schedule_end(cfg))
 
     def matcher(W):
         def match(surf: np.ndarray, n: int):

@@ -31,12 +31,17 @@ from typing import Any, Callable
 ENV = "BSI_ICP_BACKGROUND"
 
 
-def free_cores() -> int:
-    """The cores this process may use: its affinity, capped by ``OMP_NUM_THREADS``."""
+def cores() -> int:
+    """The cores this process may run on (its affinity)."""
     try:
-        n = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0))
     except AttributeError:
-        n = os.cpu_count() or 1
+        return os.cpu_count() or 1
+
+
+def free_cores() -> int:
+    """The cores this process may use: :func:`cores`, capped by ``OMP_NUM_THREADS``."""
+    n = cores()
     try:
         n = min(n, int(os.environ.get("OMP_NUM_THREADS", n)))
     except ValueError:

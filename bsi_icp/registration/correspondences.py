@@ -263,14 +263,12 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     lm = opts.landmarks
     if lm is not None and len(lm) and opts.landmark_weight > 0:
         lw = opts.landmark_weight * opts.landmark_decay ** iteration
-        keep = None
+        src, tgt = lm.source, lm.target
         if opts.landmark_trim is not None and iteration >= opts.landmark_trim_from:
             keep = landmark_kept(P, lm, opts.landmark_trim, opts.landmark_trim_floor)
-        if keep is None:
-            lm_t = (lm.source, lm.target, np.full(len(lm), lw))
-        else:
-            lm_t = (lm.source[keep], lm.target[keep], np.full(int(keep.sum()), lw))
-            st["landmarks_trimmed"] = int(len(lm) - keep.sum())
+            src, tgt = src[keep], tgt[keep]
+            st["landmarks_trimmed"] = int(len(lm) - len(src))
+        lm_t = (src, tgt, np.full(len(src), lw))
     else:
         lm_t = (ei, empty3, np.zeros(0))
     d = np.concatenate(dists) if dists else np.zeros(0)

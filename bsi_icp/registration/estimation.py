@@ -140,3 +140,15 @@ ESTIMATIONS = {"bsi": BsiEstimation(), "baseline": BaselineEstimation()}
 def estimation(method: str) -> Estimation:
     """The estimation object of ``method`` (a RegistrationConfig.method value)."""
     return ESTIMATIONS[method]
+
+
+def schedule_end(cfg: RegistrationConfig) -> int:
+    """The first ICP iteration whose stage is the schedule's last (bsi: k = k_max; baseline:
+    λ_r = λ_r^min), or ``cfg.iterations`` if none is. The automatic landmarks are trimmed from
+    there, once the map has all its freedom to follow the consistent ones (on the camel
+    gallop the legs' landmarks are far from reach at k = 1.4)."""
+    est = estimation(cfg.method)
+    n, stage = 0, Stage(1.0, cfg.lambda_r_max)
+    while n < cfg.iterations and not est.at_end_of_schedule(cfg, est.stage(cfg, n, stage)):
+        n += 1
+    return n

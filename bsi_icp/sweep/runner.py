@@ -36,6 +36,7 @@ from typing import Optional
 from bsi_icp.version import __version__
 from bsi_icp.atomic import output_dir
 from bsi_icp.errors import ConfigError, InputError
+from bsi_icp.registration.background import cores
 from bsi_icp.sweep.config import SweepConfig
 from bsi_icp.sweep.plan import RunSpec, plan
 from bsi_icp.sweep.store import Store, store_path
@@ -88,14 +89,6 @@ def execute_run(job: dict) -> dict:
 # the thread pools a run starts: numba's (and the GNU OpenMP runtime MKL PARDISO shares with
 # it), OpenBLAS's (CHOLMOD, scipy) and MKL's own
 THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
 
 
 def threads_per_run(workers: int) -> int:

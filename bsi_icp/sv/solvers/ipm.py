@@ -29,6 +29,7 @@ clarabel. Where it starts: :mod:`.ipm_start`.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -112,24 +113,15 @@ class IPMInfo(SolveInfo):
     factor: str | None = None
 
 
-_POOLS = None
-
-
+@functools.lru_cache(maxsize=1)
 def _blas_pools():
-    """threadpoolctl's controller of the loaded thread pools, kept once scipy.linalg (which
-    loads scipy's OpenBLAS) is imported: a scan of the loaded libraries took 2-4 ms, once per
-    step solve, 0.2 s of a registration of the human test pair under pyinstrument."""
-    global _POOLS
-    import sys
-
+    """threadpoolctl's controller of the loaded thread pools, scanned once (a scan of the
+    loaded libraries took 2-4 ms, once per step solve: 0.2 s of a registration of the human
+    test pair under pyinstrument)."""
+    import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, which the solves limit)
     from threadpoolctl import ThreadpoolController
 
-    if _POOLS is not None:
-        return _POOLS
-    pools = ThreadpoolController()
-    if "scipy.linalg" in sys.modules:   # before, scanned again next time
-        _POOLS = pools
-    return pools
+    return ThreadpoolController()
 
 
 class IPMSolver:
