@@ -207,3 +207,20 @@ def test_runs_far_worse_after_the_probe_stop_there():
     # with a looser prune every run goes on, and the ranking is the same
     r2 = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=5.0))
     assert r2.best.name == "matches" and r2.tried[1].iterations == 4
+
+
+def test_a_lone_survivor_of_the_probe_is_not_run_on():
+    B = np.eye(4)
+    B[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]     # upside down
+    steps = []
+
+    def short_run(M):
+        def advance(n):
+            steps.append((M[1, 1], n))
+            return (3.0 if M[1, 1] < 0 else 1.0) / n
+        return advance
+
+    cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis("similarity", B)]
+    r = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=2.0))
+    assert r.best.name == "identity" and [h.iterations for h in r.tried] == [1, 1]
+    assert steps == [(1.0, 1), (-1.0, 1)] and r.margin == pytest.approx(2.0)

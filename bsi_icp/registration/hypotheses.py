@@ -7,7 +7,9 @@ cage, from S aligned by M_h, with the run's correspondences (and automatic landm
 residuals a wrong hypothesis cannot remove). The score is the fit energy at the end of that run
 (the same normalized f_fit as the loop's, landmarks included); the lowest wins. A run that
 scores above twice the best after its first iteration stops there (``ShortRun.prune``): an
-upside-down start scores about twenty times the right one on the camel gallop.
+upside-down start scores about twenty times the right one on the camel gallop. When a single run
+is left, it stops there too: it is chosen whatever it scores later (the teeth pairs, where the
+identity scores 65-630 times the similarity fit at the probe).
 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
@@ -128,7 +130,7 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
 
     Every run first takes ``settings.probe`` iterations; those scoring above ``settings.prune``
     times the best then stop (their score is the probe's), the others go on to
-    ``settings.iterations``.
+    ``settings.iterations`` unless only one is left.
 
     Parameters
     ----------
@@ -155,9 +157,10 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
             h.iterations = cfg.probe
     if runs:
         best = min(out.tried[i].probe_score for i in runs)
-        for i, advance in runs.items():
-            if out.tried[i].probe_score <= cfg.prune * best and cfg.iterations > cfg.probe:
-                out.tried[i].score, out.tried[i].iterations = float(advance(cfg.iterations)), cfg.iterations
+        going = [i for i in runs if out.tried[i].probe_score <= cfg.prune * best]
+        # a lone survivor is chosen whatever its later score: its run stops at the probe too
+        for i in going if len(going) > 1 and cfg.iterations > cfg.probe else ():
+            out.tried[i].score, out.tried[i].iterations = float(runs[i](cfg.iterations)), cfg.iterations
     for h in out.tried:
         if h.same_as is not None:
             dup = next(g for g in out.tried if g.name == h.same_as)
