@@ -46,7 +46,7 @@ def singular_values(A: np.ndarray) -> np.ndarray:
     return np.linalg.svd(A, compute_uv=False)
 
 
-def tet_distortion(A: np.ndarray, scale: float | None = None) -> dict[str, np.ndarray]:
+def tet_distortion(A: np.ndarray, scale: float | None = None, compiled: bool = False) -> dict[str, np.ndarray]:
     """Per-tet distortions of the Jacobians A_j with singular values σ1 ≥ σ2 ≥ σ3.
 
     isometric max(σ1, 1/σ3), scaled isometric max(σ1/s, s/σ3), conformal σ1/σ3, flipped
@@ -58,6 +58,10 @@ def tet_distortion(A: np.ndarray, scale: float | None = None) -> dict[str, np.nd
         Jacobians, rest to deformed.
     scale : float, optional
         The global scale s of the scaled isometric distortion (None: 1).
+    compiled : bool
+        σ1 and σ3 from the eigenvalues of AᵀA (:func:`~bsi_icp.sv.measures.extreme_singular_values`,
+        accurate to about 1e-16·σ1²/σ3) instead of LAPACK's SVD: for the ICP history's
+        per-iteration figures; what is written and certified is measured by the SVD.
 
     Returns
     -------
@@ -66,8 +70,13 @@ def tet_distortion(A: np.ndarray, scale: float | None = None) -> dict[str, np.nd
         ``conformal`` (float) and ``flipped`` (int8, 1 where det ≤ 0).
     """
     A = np.asarray(A, dtype=float)
-    sig = singular_values(A)
-    smax, smin = sig[:, 0], sig[:, -1]
+    if compiled:
+        from .sv.measures import extreme_singular_values
+
+        smax, smin = extreme_singular_values(A)
+    else:
+        sig = singular_values(A)
+        smax, smin = sig[:, 0], sig[:, -1]
     det = np.linalg.det(A)
     flipped = det <= 0
     with np.errstate(divide="ignore"):

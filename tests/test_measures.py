@@ -46,3 +46,19 @@ def test_no_lower_blocks_needs_no_rotations():
     out = measure3(A, None, np.arange(10), np.zeros(0, np.int64))
     assert set(out) == {"smax"}
     assert np.allclose(out["smax"], np.linalg.svd(A, compute_uv=False)[:, 0], atol=1e-13)
+
+
+def test_extreme_singular_values_and_the_compiled_distortions_match_lapack():
+    from bsi_icp import metrics
+    from bsi_icp.sv.measures import extreme_singular_values
+
+    rng = np.random.default_rng(2)
+    A = _blocks(rng, 600)
+    smax, smin = extreme_singular_values(A)
+    sv = np.linalg.svd(A, compute_uv=False)
+    assert np.abs(smax - sv[:, 0]).max() < 1e-13 and np.abs(smin - sv[:, -1]).max() < 1e-8
+    fast, exact = metrics.tet_distortion(A, 1.3, compiled=True), metrics.tet_distortion(A, 1.3)
+    assert np.array_equal(fast["flipped"], exact["flipped"]) and fast["flipped"].sum() > 0
+    ok = sv[:, -1] > 1e-3   # away from the nearly singular blocks, where 1/σ3 amplifies the error
+    for k in ("isometric", "scaled_isometric", "conformal"):
+        assert np.allclose(fast[k][ok], exact[k][ok], rtol=1e-12, atol=0)

@@ -169,7 +169,7 @@ def _commit(state: ICPState, new: ICPState, certificate: dict, raw, entry: dict,
 
 def _iteration_entry(n, est: Estimation, state: ICPState, cage, fit_value, stats, seconds, res) -> dict:
     A = cage.jacobians(state.U)
-    per = metrics.tet_distortion(A, est.distortion_scale(state.scale))
+    per = metrics.tet_distortion(A, est.distortion_scale(state.scale), compiled=True)
     e = {"iteration": n, "fit_energy": float(fit_value), "max_isometric": float(per["isometric"].max()),
          "max_scaled_isometric": float(per["scaled_isometric"].max()), "flipped": int(per["flipped"].sum()),
          "seconds": float(seconds), "rounds": len(res.history)}
