@@ -245,8 +245,8 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
     """Rank the identity, ``al`` and (with automatic landmarks) the landmarks' rotation and
     translation at the scale √(area T / area S) by a short bounded run each
     (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets
-    built once around S and moved by each similarity; a run more than twice the best after one
-    iteration, or left alone after it, stops there."""
+    around S aligned by each; a run more than twice the best after one iteration, or left alone
+    after it, stops there."""
     from ..mesh import hks as hks_mod
     from . import hypotheses
     from .hypotheses import SHORT_RUN
@@ -261,18 +261,11 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
                                    "cage_levels": 1, "cage_tets": min(cfg.cage_tets, SHORT_RUN.cage_tets),
                                    "fold_repair": 0, "extrapolate": False})
 
-    # one cage around S, moved by each similarity: the barycentric rows W do not change
-    CV0, CT0, kind0 = _build_cage(S.V, S.F, short)
-    W0 = _embed(CV0, CT0, S.V, short, kind0)
-
     def short_run(M):
-        if np.linalg.det(M[:3, :3]) > 0:
-            cage, W = TetMesh(_apply(M, CV0), CT0), W0
-        else:   # a reflection would turn the moved cage's tets over
-            SVh = _apply(M, S.V)
-            CV, CT, kind = _build_cage(SVh, S.F, short)
-            cage = TetMesh(CV, CT)
-            W = _embed(cage.V, cage.T, SVh, short, kind)
+        SVh = _apply(M, S.V)
+        CV, CT, kind = _build_cage(SVh, S.F, short)
+        cage = TetMesh(CV, CT)
+        W = _embed(cage.V, cage.T, SVh, short, kind)
         match, state = matcher(W), None
 
         def advance(n: int) -> float:   # the run continued to n iterations in all
