@@ -170,3 +170,33 @@ def test_the_stopping_test_ends_the_last_cages_iterations_only(pair):
     assert two["iterations"] == 6 + 2 and two["coarse_cage_tets"] is not None
     tight = register(*pair, dict(cfg, cage_levels=1, tolerance=0.0, iterations=6)).metrics
     assert tight["iterations"] > 3   # the distance still falls after k reaches k_max   # the distance still falls after k reaches k_max
+
+
+def test_each_step_stops_at_step_gap(pair, monkeypatch):
+    """ICP steps on the structured interior point stop at the configured optimality gap: fewer
+    interior-point iterations, the same map to the ground truth's first digits, and every step
+    still certified; a backend that is not ours keeps its own settings."""
+    from bsi_icp.registration.config import RegistrationConfig
+    from bsi_icp.registration.estimation import BsiEstimation
+    from bsi_icp.sv.solvers import ipm
+
+    assert BsiEstimation().solver(RegistrationConfig(solver="ipm", step_gap=0.02)).settings.opt_tol == 0.02
+    assert BsiEstimation().solver(RegistrationConfig(solver="active", step_gap=0.02)).inner.settings.opt_tol == 0.02
+    BsiEstimation().solver(RegistrationConfig(solver="clarabel", step_gap=0.02))   # not an ipm field: not passed
+    counts = []
+    solve = ipm.IPMSolver.solve
+
+    def counted(self, problem, warm=None):
+        res = solve(self, problem, warm)
+        counts[-1] += res.iterations
+        return res
+
+    monkeypatch.setattr(ipm.IPMSolver, "solve", counted)
+    out = {}
+    for gap in (1e-9, 1e-2):
+        counts.append(0)
+        out[gap] = register(*pair, dict(FAST, method="bsi", solver="ipm", step_gap=gap), ground_truth="same-connectivity")
+    assert counts[1] < counts[0]
+    assert all(e.get("certified", True) for r in out.values() for e in r.history)
+    assert out[1e-2].metrics["gt_mean"] == pytest.approx(out[1e-9].metrics["gt_mean"], rel=0.02)
+    assert out[1e-2].metrics["scaled_isometric_max"] <= 1.3 * (1 + 1e-6) and out[1e-2].metrics["flipped"] == 0

@@ -3,7 +3,8 @@
 and asks the method for its schedule, its step problem, its certificate and its stopping rule.
 
   bsi        minimize λ_f f_fit + λ_s aaap  subject to k-bsi,  k⁽ⁿ⁾ = min(1 + (n+1)Δ, k_max),
-             rounds of Algorithm 2 with the configured backend; the result carries a scale s.
+             rounds of Algorithm 2 with the configured backend, each solve to the optimality gap
+             ``step_gap``; the result carries a scale s.
   baseline   minimize λ_f f_fit + λ_s aaap + λ_r arap,  λ_r⁽ⁿ⁾ = max(λ_r^max / δⁿ, λ_r^min),
              local/global ARAP rounds (Algorithm 2 with no bounds, the direct solver).
 """
@@ -18,6 +19,9 @@ from ..sv.solvers import get_solver
 from ..sv.spaces import Space
 from ..sv.step import Quadratic
 from .config import RegistrationConfig
+
+# the backends whose interior point takes ``step_gap`` as its opt_tol
+STEP_GAP_SOLVERS = ("ipm", "active", "active:ipm")
 
 
 @dataclass(frozen=True)
@@ -58,7 +62,10 @@ class BsiEstimation:
     name = "bsi"
 
     def solver(self, cfg: RegistrationConfig):
-        """The step backend: the configured one (it must handle the bounds)."""
+        """The step backend: the configured one (it must handle the bounds), its interior point
+        stopped at ``cfg.step_gap`` where it is ours (ipm, active)."""
+        if cfg.solver in STEP_GAP_SOLVERS:
+            return get_solver(cfg.solver, opt_tol=cfg.step_gap)
         return get_solver(cfg.solver)
 
     def schedule(self, cfg: RegistrationConfig, n: int) -> float:

@@ -159,8 +159,9 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
         best = min(out.tried[i].probe_score for i in runs)
         going = [i for i in runs if out.tried[i].probe_score <= cfg.prune * best]
         # a lone survivor is chosen whatever its later score: its run stops at the probe too
-        for i in going if len(going) > 1 and cfg.iterations > cfg.probe else ():
-            out.tried[i].score, out.tried[i].iterations = float(runs[i](cfg.iterations)), cfg.iterations
+        if len(going) > 1 and cfg.iterations > cfg.probe:
+            for i in going:
+                out.tried[i].score, out.tried[i].iterations = float(runs[i](cfg.iterations)), cfg.iterations
     for h in out.tried:
         if h.same_as is not None:
             dup = next(g for g in out.tried if g.name == h.same_as)
