@@ -47,7 +47,7 @@ class RegistrationConfig(StrictModel):
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
     step_gap: float = Field(1e-3, gt=0, lt=1, description="the relative optimality gap at which each step's "
                             "interior point stops (solver ipm or active; the solvers' own default is 1e-7): the "
-                            "next iteration matches again, so a closer step does not move the map; feasibility "
+                            "next iteration matches again, so a closer step moves the map little; feasibility "
                             "is kept to the solver's own tolerance either way")
     tolerance: float = Field(3e-3, ge=0, description="the last cage's iterations stop once the schedule is complete "
                              "and for `patience` iterations the mean closest-point distance has come within this "
