@@ -68,7 +68,7 @@ def measure3(A: np.ndarray, R: np.ndarray | None, up: np.ndarray, lo: np.ndarray
 
 def extreme_singular_values(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """σ1 and σ3 of every block of ``A (m, 3, 3)``, each ``(m,)``, from the eigenvalues of AᵀA
-    (the compiled pass above; about four times faster than LAPACK's batched SVD)."""
+    (the compiled pass above; three to four times faster than LAPACK's batched SVD)."""
     A = np.ascontiguousarray(A, dtype=float)
     smax, smin = np.empty(len(A)), np.empty(len(A))
     _measure(A, np.zeros((1, 3, 3)), np.arange(len(A), dtype=np.int64), np.zeros(0, np.int64), smax, smin,
