@@ -67,9 +67,13 @@ def measure3(A: np.ndarray, R: np.ndarray | None, up: np.ndarray, lo: np.ndarray
 
 
 def extreme_singular_values(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """σ1 and σ3 of every block of ``A (m, 3, 3)``, each ``(m,)``, from the eigenvalues of AᵀA
-    (the compiled pass above; three to four times faster than LAPACK's batched SVD)."""
+    """The largest and smallest singular values of every block of ``A (m, d, d')``, each
+    ``(m,)``: for 3×3 blocks from the eigenvalues of AᵀA (the compiled pass above; three to four
+    times faster than LAPACK's batched SVD), for others by the SVD."""
     A = np.ascontiguousarray(A, dtype=float)
+    if A.shape[1:] != (3, 3):
+        sig = np.linalg.svd(A, compute_uv=False)
+        return sig[:, 0], sig[:, -1]
     smax, smin = np.empty(len(A)), np.empty(len(A))
     _measure(A, np.zeros((1, 3, 3)), np.arange(len(A), dtype=np.int64), np.zeros(0, np.int64), smax, smin,
              np.empty(0), np.empty(0))

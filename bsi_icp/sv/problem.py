@@ -64,14 +64,9 @@ class SimplicialProblem:
         """x for a map U0 with the extras set as tightly as U0 allows (feasible if U0 is)."""
         x = np.zeros(self.layout.N)
         x[: 3 * self.mesh.n] = np.asarray(U0, dtype=float).ravel()
-        J = self.mesh.jacobians(U0)
-        if J.shape[1:] == (3, 3):   # compiled: the ICP loop builds an x on every cage tet each step
-            from .measures import extreme_singular_values
+        from .measures import extreme_singular_values   # compiled for tets: the ICP loop builds one x per step
 
-            smax, smin = extreme_singular_values(J)
-        else:
-            sig = np.linalg.svd(J, compute_uv=False)
-            smax, smin = sig[:, 0], sig[:, -1]
+        smax, smin = extreme_singular_values(self.mesh.jacobians(U0))
         names, k = self.layout.names, self.space.k
         if "s" in names:
             x[names["s"]] = max(np.sqrt(smax.max() * smin.min()), self.space.min_scale)
