@@ -157,19 +157,19 @@ def test_coarse_to_fine_ends_on_the_refined_cage_within_the_bound(pair, tmp_path
     assert m["gt_mean"] < 0.6 * m["gt_initial_mean"]
 
 
-def test_the_stopping_test_ends_the_last_cages_iterations_only(pair):
+def test_the_stopping_test_ends_each_cages_iterations(pair):
     """k reaches k_max = 1.3 at iteration 2. A tolerance of 1 counts every iteration after that
     as flat: with patience 1, one cage stops after iteration 2, and with patience 2 after
-    iteration 3; with two cages the coarse one still runs its 6 iterations and the fine one
-    stops after its second (the first that has one before it)."""
+    iteration 3; with two cages the coarse one stops after iteration 2 too, of the 6 it may
+    run, and the fine one after its second (the first that has one before it)."""
     cfg = dict(FAST, method="bsi", iterations=12, tolerance=1.0, patience=1)
     one = register(*pair, dict(cfg, cage_levels=1)).metrics
     two = register(*pair, dict(cfg, cage_levels=2, fine_iterations=6)).metrics
     assert one["iterations"] == 3
     assert register(*pair, dict(cfg, cage_levels=1, patience=2)).metrics["iterations"] == 4
-    assert two["iterations"] == 6 + 2 and two["coarse_cage_tets"] is not None
+    assert two["iterations"] == 3 + 2 and two["coarse_cage_tets"] is not None
     tight = register(*pair, dict(cfg, cage_levels=1, tolerance=0.0, iterations=6)).metrics
-    assert tight["iterations"] > 3   # the distance still falls after k reaches k_max   # the distance still falls after k reaches k_max
+    assert tight["iterations"] > 3   # the distance still falls after k reaches k_max
 
 
 def test_each_step_stops_at_step_gap(pair, monkeypatch):

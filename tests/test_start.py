@@ -224,3 +224,42 @@ def test_a_lone_survivor_of_the_probe_is_not_run_on():
     r = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=2.0))
     assert r.best.name == "identity" and [h.iterations for h in r.tried] == [1, 1]
     assert steps == [(1.0, 1), (-1.0, 1)] and r.margin == pytest.approx(2.0)
+
+
+def test_auto_iterations_apply_to_automatic_landmarks_only():
+    """With automatic landmarks the loop may run ``auto_iterations``; without them (or with
+    them off) ``iterations``. The config written is the one given, so a rerun repeats it."""
+    from bsi_icp.registration.api import register
+
+    V, F, TV, TF, _ = _shuffled_bent_blob()
+    cfg = {"cage_tets": 2000, "cage_levels": 1, "iterations": 3, "auto_iterations": 5, "align": "none",
+           "tolerance": 0.0}
+    auto = register((V, F), (TV, TF), cfg)
+    assert auto.metrics["auto_correspondences"]["landmarks"] > 0 and auto.metrics["iterations"] == 5
+    assert auto.config["iterations"] == 3 and auto.config["auto_iterations"] == 5
+    off = register((V, F), (TV, TF), dict(cfg, auto_correspondences=False))
+    assert off.metrics["iterations"] == 3
+
+
+def test_the_cli_iterations_bound_automatic_landmarks_too(tmp_path, capsys):
+    """``--iterations N`` is the loop's bound whatever the landmarks, over a config's
+    ``auto_iterations``."""
+    import json
+
+    import yaml
+
+    from bsi_icp.cli import main
+    from bsi_icp.mesh.io import save_surface
+
+    V, F, TV, TF, _ = _shuffled_bent_blob()
+    save_surface(tmp_path / "s.ply", V, F)
+    save_surface(tmp_path / "t.ply", TV, TF)
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump({"cage_tets": 2000, "cage_levels": 1, "iterations": 5,
+                                                     "auto_iterations": 6, "align": "none", "tolerance": 0.0}))
+    with pytest.raises(SystemExit) as exc:
+        main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--config", str(tmp_path / "c.yaml"),
+              "--iterations", "2", "-o", str(tmp_path / "out"), "-q"])
+    assert exc.value.code in (0, None)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["auto_correspondences"]["landmarks"] > 0 and m["iterations"] == 2
+    assert yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())["auto_iterations"] == 2

@@ -20,7 +20,7 @@ def register_cmd(
     cage_file: Optional[Path] = typer.Option(None, "--cage-file",
                                              help="reuse a cage (tet mesh in the source's frame, e.g. an earlier run's cage_source.vtu)"),
     k_max: Optional[float] = typer.Option(None, "--k-max", help="final bound on scaled isometric distortion"),
-    iterations: Optional[int] = typer.Option(None, help="ICP iterations"),
+    iterations: Optional[int] = typer.Option(None, help="ICP iterations (at most), with a landmark file or automatic landmarks alike"),
     solver: Optional[str] = typer.Option(None, help="active (default) | ipm | clarabel | admm | cvxpy[:SOLVER]"),
     landmarks: Optional[Path] = typer.Option(None, help="landmark pairs file: 'source_vertex target_vertex' per line"),
     auto_correspondences: Optional[bool] = typer.Option(
@@ -43,7 +43,7 @@ def register_cmd(
 
     overrides = {"method": method, "align": align, "cage": cage, "cage_tets": cage_tets, "k_max": k_max,
                  "cage_file": str(cage_file) if cage_file else None,
-                 "iterations": iterations, "solver": solver, "seed": seed,
+                 "iterations": iterations, "auto_iterations": iterations, "solver": solver, "seed": seed,
                  "landmarks": str(landmarks) if landmarks else None, "auto_correspondences": auto_correspondences}
     if config is not None:
         cfg = load_config(config, RegistrationConfig, overrides, strict=True)
@@ -74,8 +74,9 @@ def register_cmd(
                                f"certified: false")
     stopped = res.metrics.get("interrupted_at")
     if stopped is not None:
+        auto = bool((res.metrics.get("auto_correspondences") or {}).get("landmarks"))
         typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "
-                   f"of {res.config['iterations']}", err=True)
+                   f"of {RegistrationConfig(**res.config).loop_iterations(auto)}", err=True)
         raise typer.Exit(130)
 
 

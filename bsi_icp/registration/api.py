@@ -395,6 +395,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     finally:
         if pending is not None:
             pending.close()
+    given = cfg   # what config.yaml records: a rerun makes the same choice again
+    cfg = cfg.model_copy(update={"iterations": cfg.loop_iterations(pmap is not None and lm is not None)})
 
     diag = metrics.bbox_diagonal(T.V)
     opts = corr_mod.CorrespondenceOptions(
@@ -457,10 +459,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     bar = _progress(progress, cfg)
     coarse_tets = None
     stop = max(1, cfg.iterations - cfg.fine_iterations) if levels == 2 else None
-    # the stopping test ends the last cage's iterations only: on the human pair, coarse
-    # iterations past a flat fit still remove folds that fold repair would otherwise take
     state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
-                    keep_on_interrupt=keep_on_interrupt, stop=stop, converge=levels == 1)
+                    keep_on_interrupt=keep_on_interrupt, stop=stop)
     if levels == 2 and state.interrupted is None:
         # the refined cage's vertices where the coarse map puts them: the same map, so within the bound
         coarse_tets = int(cage.m)
@@ -554,7 +554,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         target_F=t_file.F, deformed_V=deformed_in,
         cage_V=cage.V * d + c, cage_U=state.U * d + c, cage_T=cage.T, alignment=M_in, scale=summary["scale"],
         metrics=summary, history=state.history, timings=timings,
-        config=cfg.model_dump(mode="json"), per_tet=per_tet, per_vertex=per_vertex, correspondences=corr_arrays,
+        config=given.model_dump(mode="json"), per_tet=per_tet, per_vertex=per_vertex, correspondences=corr_arrays,
         source_path=S.path if isinstance(source, (str, Path)) else None,
         target_path=T.path if isinstance(target, (str, Path)) else None,
         source_file=S_in.file, repairs={"source": list(S.repairs), "target": list(T.repairs)})

@@ -43,17 +43,21 @@ class RegistrationConfig(StrictModel):
     hks_vertices: Optional[int] = Field(2000, ge=100, description="signatures computed on copies decimated to "
                                         "about this many vertices and interpolated back (None: full resolution)")
     # --- ICP loop
-    iterations: int = Field(30, ge=1)
+    iterations: int = Field(30, ge=1, description="ICP iterations (at most: the stopping test may end them sooner)")
+    auto_iterations: Optional[int] = Field(None, ge=1, description="ICP iterations (at most) when the landmarks "
+                                           "are the automatic ones (null: iterations): they are 1-4 % of the "
+                                           "diagonal off, so once they have faded closest points need more "
+                                           "iterations to place the surface than a landmark file leaves them")
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
     step_gap: float = Field(1e-3, gt=0, lt=1, description="the relative optimality gap at which each step's "
                             "interior point stops (solver ipm or active; the solvers' own default is 1e-7): the "
                             "next iteration matches again, so a closer step moves the map little; feasibility "
                             "is kept to the solver's own tolerance either way")
-    tolerance: float = Field(3e-3, ge=0, description="the last cage's iterations stop once the schedule is complete "
+    tolerance: float = Field(3e-3, ge=0, description="each cage's iterations stop once the schedule is complete "
                              "and for `patience` iterations the mean closest-point distance has come within this "
                              "(relative) of its least value, or above it")
     patience: int = Field(3, ge=1, description="iterations in a row without an improvement of `tolerance` that end "
-                          "the last cage's iterations")
+                          "a cage's iterations")
     lambda_fit: float = Field(1.0, gt=0)
     lambda_smooth: float = Field(1e-4, ge=0, description="aaap weight")
     hks_weights: bool = True
@@ -87,6 +91,11 @@ class RegistrationConfig(StrictModel):
     # --- solver
     solver: str = "active"
     seed: int = Field(0, ge=0, le=2**32 - 1)
+
+    def loop_iterations(self, automatic_landmarks: bool) -> int:
+        """The ICP iterations (at most) of a run: ``auto_iterations`` where it is set and the
+        landmarks are the automatic ones, else ``iterations``."""
+        return self.auto_iterations if automatic_landmarks and self.auto_iterations is not None else self.iterations
 
     @model_validator(mode="after")
     def _check(self):

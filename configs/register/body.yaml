@@ -4,8 +4,10 @@
 # fine: 7 iterations on the parent cells (about 1 600 tets), the last 3 on the 8 000-tet cage;
 # k reaches k_max after 5 of the 10 iterations (delta 0.2). Add --landmarks FILE for large
 # articulations. Without a landmark file, the automatic landmarks the map at k = 2 leaves more
-# than twice the median residual away are left out (auto_landmark_trim): jump s005 gt 0.0283
-# instead of 0.0339. Measured in docs/guarantee.md and docs/registration.md.
+# than twice the median residual away are left out (auto_landmark_trim), and the loop may run
+# 40 iterations (auto_iterations; the stopping test ends it sooner once the fit is flat): the
+# automatic landmarks are 1-4 % off, and closest points take over after they fade. Measured
+# in docs/guarantee.md and docs/registration.md.
 method: bsi
 align: none
 cage: solid
@@ -13,6 +15,7 @@ cage_tets: 8000
 cage_levels: 2
 fine_iterations: 3
 iterations: 10
+auto_iterations: 40
 rounds: 1
 hks_eigenpairs: 30
 k_max: 2.0
