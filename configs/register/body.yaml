@@ -5,7 +5,7 @@
 # k reaches k_max after 5 of the 10 iterations (delta 0.2). Add --landmarks FILE for large
 # articulations. Without a landmark file, the automatic landmarks the map at k = 2 leaves more
 # than twice the median residual away are left out (auto_landmark_trim), and the loop may run
-# 40 iterations (auto_iterations; the stopping test ends it sooner once the fit is flat): the
+# 60 iterations (auto_iterations; the stopping test ends it sooner once the fit is flat): the
 # automatic landmarks are 1-4 % off, and closest points take over after they fade. Measured
 # in docs/guarantee.md and docs/registration.md.
 method: bsi
@@ -15,7 +15,7 @@ cage_tets: 8000
 cage_levels: 2
 fine_iterations: 3
 iterations: 10
-auto_iterations: 40
+auto_iterations: 60
 rounds: 1
 hks_eigenpairs: 30
 k_max: 2.0
