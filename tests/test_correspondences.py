@@ -119,6 +119,36 @@ def test_landmarks_are_trimmed_from_where_the_schedule_ends():
     assert _schedule_end(RegistrationConfig(method="baseline")) == 21     # 0.1 / 1.3^n ≤ 5e-4
 
 
+def test_landmark_weights_scale_each_pair_and_survive_the_trim():
+    """Relative landmark weights multiply λ_L decay^n pair by pair, and the trim drops a far
+    landmark's weight with it."""
+    SV, SF = sphere(8)
+    src = np.arange(4)
+    tgt = SV[src] + 0.01
+    tgt[1] = SV[1] + [0.0, 0.0, 1.0]
+    lm = Landmarks(src, tgt, np.full(4, -1), weight=np.array([2.0, 1.0, 0.5, 0.5]))
+    idx = target_index(SV, SF)
+    c = correspondences(SV, SF, SV, SF, idx, options=CorrespondenceOptions(landmarks=lm, landmark_weight=4.0,
+                                                                           landmark_decay=0.5), iteration=1)
+    np.testing.assert_allclose(c.lm_w, [4.0, 2.0, 1.0, 1.0])
+    t = correspondences(SV, SF, SV, SF, idx, options=CorrespondenceOptions(
+        landmarks=lm, landmark_trim=2.0, landmark_trim_from=0), iteration=0)
+    np.testing.assert_array_equal(t.lm_src, [0, 2, 3])
+    np.testing.assert_allclose(t.lm_w, [2.0, 0.5, 0.5])
+
+
+def test_automatic_landmarks_are_weighted_by_their_confidence():
+    from bsi_icp.mesh.fmap import PointMap
+    from bsi_icp.registration.api import _auto_landmarks
+
+    n = 10
+    pm = PointMap(target_vertex=np.arange(n), target_point=np.zeros((n, 3)), cycle_error=np.zeros(n),
+                  confidence=np.linspace(0.1, 1.0, n), orientation_kept=1.0, seconds=0.0,
+                  landmarks=np.array([1, 4, 9]))
+    lm = _auto_landmarks(pm)
+    np.testing.assert_allclose(lm.weight, pm.confidence[[1, 4, 9]] / pm.confidence[[1, 4, 9]].mean())
+
+
 @pytest.mark.parametrize("text, msg", [
     ("0 1\n1\n", "lm.txt:2: expected"),
     ("x 1\n", "lm.txt:1: source vertex 'x'"),

@@ -238,7 +238,10 @@ def _auto_landmarks(pmap):
     if len(pmap.landmarks) < 3:
         return None
     src = pmap.landmarks
-    return Landmarks(src, pmap.target_point[src], pmap.target_vertex[src])
+    conf = pmap.confidence[src]
+    # the surer matches pull harder: relative weights, mean 1, so landmark_weight keeps its meaning
+    w = conf / conf.mean() if conf.mean() > 0 else None
+    return Landmarks(src, pmap.target_point[src], pmap.target_vertex[src], weight=w)
 
 
 def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):

@@ -78,8 +78,8 @@ class RegistrationConfig(StrictModel):
     landmark_decay: float = Field(0.9, gt=0, le=1.0, description="weight factor per iteration")
     auto_correspondences: bool = Field(True, description="without a landmark file, for a mesh target: the "
                                        "geodesically consistent matches of an intrinsic functional map (mesh.fmap) "
-                                       "guide the first iterations as landmarks (fading like a file's) and give an "
-                                       "alignment hypothesis")
+                                       "guide the first iterations as landmarks (weighted by their confidence, fading "
+                                       "like a file's) and give an alignment hypothesis")
     auto_landmarks: int = Field(200, ge=3, description="anchors of the automatic map's geodesic test (farthest "
                                 "point sampling); the consistent ones become the landmarks")
     auto_landmark_trim: Optional[float] = Field(None, gt=1.0, description="from the iteration where the "

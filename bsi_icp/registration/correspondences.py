@@ -7,7 +7,8 @@ Per ICP iteration (paper eq. 16):
 * p = Φ(S) vertex i = (W U)_i, p' its exact closest point on T (fixed this iteration);
 * q a vertex of T, q' = Σ_k β_k Φ(S)[f_k] its closest point on the deformed triangle f, with
   β fixed this iteration so q' = Σ_k β_k (W U)_{f_k} stays linear in U;
-* landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l. With
+* landmarks: source vertex s_l = (W U)_{s_l} to a fixed target point t_l, weighted by
+  λ_L · decay^n · ω_l (ω_l the landmark's relative weight, ``Landmarks.weight``). With
   ``landmark_trim`` (the automatic landmarks), from iteration ``landmark_trim_from`` on a
   landmark whose residual ‖s_l − t_l‖ exceeds both ``landmark_trim`` × the median residual
   and ``landmark_trim_floor`` is left out of that iteration: a bounded map that has followed
@@ -41,11 +42,13 @@ from ..sv.step import Quadratic
 @dataclass
 class Landmarks:
     """``source (L,)`` source vertex ids, ``target (L, 3)`` target points, ``target_vertex (L,)``
-    (−1 where the file gave coordinates)."""
+    (−1 where the file gave coordinates) and ``weight (L,)``, each pair's weight relative to
+    ``landmark_weight`` (None: all 1, as for a file)."""
 
     source: np.ndarray
     target: np.ndarray
     target_vertex: np.ndarray
+    weight: np.ndarray | None = None
 
     def __len__(self):
         return len(self.source)
@@ -264,11 +267,12 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     if lm is not None and len(lm) and opts.landmark_weight > 0:
         lw = opts.landmark_weight * opts.landmark_decay ** iteration
         src, tgt = lm.source, lm.target
+        wl = np.ones(len(src)) if lm.weight is None else lm.weight
         if opts.landmark_trim is not None and iteration >= opts.landmark_trim_from:
             keep = landmark_kept(P, lm, opts.landmark_trim, opts.landmark_trim_floor)
-            src, tgt = src[keep], tgt[keep]
+            src, tgt, wl = src[keep], tgt[keep], wl[keep]
             st["landmarks_trimmed"] = int(len(lm) - len(src))
-        lm_t = (src, tgt, np.full(len(src), lw))
+        lm_t = (src, tgt, lw * wl)
     else:
         lm_t = (ei, empty3, np.zeros(0))
     d = np.concatenate(dists) if dists else np.zeros(0)
