@@ -127,6 +127,41 @@ def test_ctrl_c_writes_the_last_completed_iteration_and_exits_130(pair, tmp_path
     assert m["flipped"] == 0 and m["scaled_isometric_max"] <= m["k_final"] * (1 + 1e-6) and m["k_final"] == pytest.approx(1.2)
 
 
+def test_a_failed_step_writes_the_last_completed_iteration_and_exits_1(pair, tmp_path, monkeypatch, capsys):
+    """A step neither solver solves (SolverError) in iteration 3: the CLI writes iteration 2's
+    certified map, says why on stderr and exits with code 1; in Python the error propagates
+    unless ``keep_on_interrupt``."""
+    import yaml
+
+    import bsi_icp.registration.icp as icp
+    from bsi_icp.cli import main
+    from bsi_icp.errors import SolverError
+
+    real, calls = icp.algorithm2, []
+
+    def failing(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise SolverError("clarabel did not solve the step problem: status NumericalError")
+        return real(*a, **k)
+
+    monkeypatch.setattr(icp, "algorithm2", failing)
+    cfg = dict(FAST, method="bsi", cage_levels=1)
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(SystemExit) as exc:
+        main(["register", str(pair[0]), str(pair[1]), "--config", str(tmp_path / "c.yaml"),
+              "-o", str(tmp_path / "out"), "-q"])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert "the step solver failed in ICP iteration 3 (clarabel did not solve" in err and "of iteration 2 of 8" in err
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["interrupted_at"] == 2 and m["iterations"] == 2 and "NumericalError" in m["solver_failure"]
+    assert m["certified"] and m["flipped"] == 0
+    calls.clear()
+    with pytest.raises(SolverError):
+        register(*pair, cfg)
+
+
 def test_ctrl_c_propagates_without_keep_or_before_the_first_iteration(pair, interrupt_call):
     import bsi_icp.registration.icp as icp
 

@@ -75,8 +75,14 @@ def register_cmd(
     stopped = res.metrics.get("interrupted_at")
     if stopped is not None:
         auto = bool((res.metrics.get("auto_correspondences") or {}).get("landmarks"))
+        of = RegistrationConfig(**res.config).loop_iterations(auto)
+        failure = res.metrics.get("solver_failure")
+        if failure:   # the last completed iteration is written; the run did not finish
+            typer.echo(f"error: the step solver failed in ICP iteration {stopped + 1} ({failure}); the outputs are "
+                       f"those of iteration {stopped} of {of}", err=True)
+            raise typer.Exit(1)
         typer.echo(f"interrupted during ICP iteration {stopped + 1}: the outputs are those of iteration {stopped} "
-                   f"of {RegistrationConfig(**res.config).loop_iterations(auto)}", err=True)
+                   f"of {of}", err=True)
         raise typer.Exit(130)
 
 

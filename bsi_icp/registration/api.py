@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import metrics
-from ..errors import ConfigError, InputError, MeshError
+from ..errors import ConfigError, InputError, MeshError, SolverError
 from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .estimation import estimation, schedule_end
@@ -312,10 +312,11 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     progress : bool or callable
         True: a tqdm bar; a callable: called with each ICP iteration's history entry.
     keep_on_interrupt : bool
-        A Ctrl-C during the ICP loop, after its first iteration, returns the result of the
-        last completed iteration, measured and certified like a finished one, with
-        ``metrics['interrupted_at']`` the iteration it stopped; otherwise the
-        KeyboardInterrupt propagates.
+        A Ctrl-C, or a step the solvers fail to solve (SolverError), during the ICP loop after
+        its first iteration returns the result of the last completed iteration, measured and
+        certified like a finished one, with ``metrics['interrupted_at']`` the iteration it
+        stopped (and ``metrics['solver_failure']`` the solver's message); otherwise the
+        exception propagates.
 
     Returns
     -------
@@ -476,10 +477,11 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     if state.interrupted is None:
         try:   # each round replaces the state only once complete
             state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, SolverError) as exc:
             if not keep_on_interrupt:
                 raise
             state.interrupted = len(state.history)
+            state.failure = str(exc) if isinstance(exc, SolverError) else None
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]
@@ -519,6 +521,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     summary["iterations"] = sum("fold_repair" not in e for e in state.history)
     summary["fold_repair_rounds"] = len(state.history) - summary["iterations"]
     summary["interrupted_at"] = state.interrupted
+    summary["solver_failure"] = state.failure
     summary["cage_tets"] = int(cage.m)
     summary["coarse_cage_tets"] = coarse_tets
     summary["cage_kind"] = cage_kind

@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import metrics
+from ..errors import SolverError
 from ..mesh import folds
 from ..mesh.tetmesh import TetMesh
 from ..sv.algorithm import algorithm2
@@ -39,7 +40,8 @@ class ICPState:
     timings: dict = field(default_factory=lambda: {"matching": 0.0, "solve": 0.0})
     last_match: object = None
     certificate: dict = field(default_factory=dict)
-    interrupted: int | None = None   # the iteration a Ctrl-C stopped (``keep_on_interrupt``)
+    interrupted: int | None = None   # the iteration a Ctrl-C or a solver failure stopped (``keep_on_interrupt``)
+    failure: str | None = None       # the step solver's error that stopped it (None: a Ctrl-C, or none)
     converged: bool = False          # the loop ended by its stopping test
     solver_certified: bool | None = None   # the last round's own certificate (None: not reported)
     solver_state: object = None      # the last step's solver WarmStart, which the next step starts from
@@ -58,9 +60,10 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
 
     ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
     returns the normalized fitting quadratic of the current correspondences.
-    ``keep_on_interrupt``: a KeyboardInterrupt after at least one completed iteration ends the
-    loop and returns the state of the last completed iteration (certified like any other), with
-    ``interrupted`` set to the iteration it stopped; otherwise it propagates.
+    ``keep_on_interrupt``: a KeyboardInterrupt, or a SolverError of a step (``failure`` then
+    holds its message), after at least one completed iteration ends the loop and returns the
+    state of the last completed iteration (certified like any other), with ``interrupted`` set
+    to the iteration it stopped; otherwise it propagates.
     ``state``: continue from this state (its ``U`` on this cage, its history counting the
     iterations done) instead of the rest pose; ``stop``: end before this iteration (default
     ``cfg.iterations``), or once converged when ``converge``.
@@ -82,10 +85,11 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
         try:
             dist, warm = _iteration(n, state, cage, W, match, cfg, est, solver, warm,
                                     progress, surface_faces, rest_surface, fold_counter)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, SolverError) as exc:
             if not (keep_on_interrupt and state.history):
                 raise
             state.interrupted = len(state.history)   # the first iteration not completed
+            state.failure = str(exc) if isinstance(exc, SolverError) else None
             break
         flat = best is not None and dist > best * (1.0 - cfg.tolerance)
         stalled = stalled + 1 if flat and est.at_end_of_schedule(cfg, state.stage) else 0
