@@ -26,12 +26,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import metrics
-from ..errors import ConfigError, InputError, MeshError, SolverError
+from ..errors import ConfigError, InputError, MeshError
 from ..mesh.tetmesh import TetMesh
 from .config import RegistrationConfig
 from .estimation import estimation, schedule_end
 from .guarantee import bound_of, certify, surface_measures
-from .icp import refined_warm, repair_folds, run_icp
+from .icp import ICPState, refined_warm, repair_folds, run_icp
 from .result import RegistrationResult
 
 
@@ -477,11 +477,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
     if state.interrupted is None:
         try:   # each round replaces the state only once complete
             state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)
-        except (KeyboardInterrupt, SolverError) as exc:
+        except ICPState.STOPS as exc:
             if not keep_on_interrupt:
                 raise
-            state.interrupted = len(state.history)
-            state.failure = str(exc) if isinstance(exc, SolverError) else None
+            state.stopped_by(exc)
     if hasattr(bar, "close"):
         bar.close()
     timings["matching"] = state.timings["matching"]

@@ -50,6 +50,14 @@ class ICPState:
     def stage(self) -> Stage:
         return Stage(self.k, self.lambda_r)
 
+    # what ends a run early and keeps its last completed iteration (``keep_on_interrupt``)
+    STOPS = (KeyboardInterrupt, SolverError)
+
+    def stopped_by(self, exc: BaseException) -> None:
+        """Mark the run ended by ``exc`` (one of ``STOPS``) at its first iteration not completed."""
+        self.interrupted = len(self.history)
+        self.failure = str(exc) if isinstance(exc, SolverError) else None
+
 
 def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], tuple[Quadratic, dict, object]],
             cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
@@ -85,11 +93,10 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
         try:
             dist, warm = _iteration(n, state, cage, W, match, cfg, est, solver, warm,
                                     progress, surface_faces, rest_surface, fold_counter)
-        except (KeyboardInterrupt, SolverError) as exc:
+        except ICPState.STOPS as exc:
             if not (keep_on_interrupt and state.history):
                 raise
-            state.interrupted = len(state.history)   # the first iteration not completed
-            state.failure = str(exc) if isinstance(exc, SolverError) else None
+            state.stopped_by(exc)
             break
         flat = best is not None and dist > best * (1.0 - cfg.tolerance)
         stalled = stalled + 1 if flat and est.at_end_of_schedule(cfg, state.stage) else 0
