@@ -1,5 +1,6 @@
 """A saved registration applied to other data: load, transform, inverse, ``bsi-icp apply``."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -128,8 +129,9 @@ def test_a_saved_result_loads_in_a_new_process_with_the_same_bits(saved, tmp_pat
     np.save(tmp_path / "P.npy", P)
     code = ("import sys, numpy as np, bsi_icp; r = bsi_icp.load(sys.argv[1]); P = np.load(sys.argv[2]); "
             "np.save(sys.argv[3], r.transform(P)); np.save(sys.argv[4], r.inverse(r.transform(P)))")
+    # the same environment: OPENBLAS_CORETYPE and the like pick the BLAS kernels, and so the last bits
     subprocess.run([sys.executable, "-c", code, str(d / "out"), str(tmp_path / "P.npy"), str(tmp_path / "Y.npy"),
-                    str(tmp_path / "B.npy")], check=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+                    str(tmp_path / "B.npy")], check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert np.array_equal(np.load(tmp_path / "Y.npy"), res.transform(P))
     assert np.array_equal(np.load(tmp_path / "B.npy"), res.inverse(res.transform(P)))
 
