@@ -196,15 +196,25 @@ def test_the_stopping_test_ends_each_cages_iterations(pair):
     """k reaches k_max = 1.3 at iteration 2. A tolerance of 1 counts every iteration after that
     as flat: with patience 1, one cage stops after iteration 2, and with patience 2 after
     iteration 3; with two cages the coarse one stops after iteration 2 too, of the 6 it may
-    run, and the fine one after its second (the first that has one before it)."""
+    run, and the fine one, by ``fine_tolerance`` 1, after its second (the first that has one
+    before it)."""
     cfg = dict(FAST, method="bsi", iterations=12, tolerance=1.0, patience=1)
     one = register(*pair, dict(cfg, cage_levels=1)).metrics
-    two = register(*pair, dict(cfg, cage_levels=2, fine_iterations=6)).metrics
+    two = register(*pair, dict(cfg, cage_levels=2, fine_iterations=6, fine_tolerance=1.0)).metrics
     assert one["iterations"] == 3
     assert register(*pair, dict(cfg, cage_levels=1, patience=2)).metrics["iterations"] == 4
     assert two["iterations"] == 3 + 2 and two["coarse_cage_tets"] is not None
     tight = register(*pair, dict(cfg, cage_levels=1, tolerance=0.0, iterations=6)).metrics
     assert tight["iterations"] > 3   # the distance still falls after k reaches k_max
+
+
+def test_the_fine_cage_runs_what_the_coarse_cage_leaves_of_the_budget(pair):
+    """The coarse cage stops after iteration 2 (tolerance 1, patience 1) of the 6 it may run;
+    the fine cage, whose ``fine_tolerance`` 0 never counts an iteration as flat, then runs the
+    other 5 of the 8, not only its ``fine_iterations`` 2."""
+    cfg = dict(FAST, method="bsi", iterations=8, tolerance=1.0, patience=1, cage_levels=2, fine_iterations=2)
+    assert register(*pair, dict(cfg, fine_tolerance=0.0)).metrics["iterations"] == 3 + 5
+    assert register(*pair, dict(cfg, fine_tolerance=1.0)).metrics["iterations"] == 3 + 2
 
 
 def test_each_step_stops_at_step_gap(pair, monkeypatch):

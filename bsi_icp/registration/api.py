@@ -456,8 +456,9 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             W_fine = refine.refined_embedding(W, FV, FT, SV)
             parent = np.repeat(np.arange(len(CT)), 8)   # subdivide's children, 8 per parent in order
     timings["cage"] = time.perf_counter() - t0
-    say(f"cage: {cage_kind}, {cage.m} tets" + (f", then {fine.m} tets for the last {cfg.fine_iterations} "
-                                                f"iteration{'s' if cfg.fine_iterations > 1 else ''} at most"
+    say(f"cage: {cage_kind}, {cage.m} tets" + (f", then {fine.m} tets for the rest of the {cfg.iterations} "
+                                                f"iterations (the first {cfg.iterations - cfg.fine_iterations} at most "
+                                                f"on the coarse one)"
                                                 if levels == 2 else "") + f" ({timings['cage']:.1f} s)")
 
     bar = _progress(progress, cfg)
@@ -471,9 +472,10 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         state.U, state.converged = refine.transfer(refine_P, state.U), False
         state.solver_state = refined_warm(state.solver_state, parent)
         cage, W = fine, W_fine
-        state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
-                        keep_on_interrupt=keep_on_interrupt, state=state,
-                        stop=len(state.history) + cfg.fine_iterations)
+        # the rest of the budget, ended by the fine cage's own test
+        state = run_icp(cage, W, matcher(W), cfg.model_copy(update={"tolerance": cfg.fine_tolerance}),
+                        progress=bar, surface_faces=S.F, rest_surface=SV, keep_on_interrupt=keep_on_interrupt,
+                        state=state)
     if state.interrupted is None:
         try:   # each round replaces the state only once complete
             state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)

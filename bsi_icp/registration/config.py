@@ -35,7 +35,9 @@ class RegistrationConfig(StrictModel):
                              "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
                              "cells (the grid of twice the cell size, about a fifth of the tets), each fine tet inside "
                              "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
-    fine_iterations: int = Field(3, ge=1, description="iterations on the fine cage when cage_levels is 2")
+    fine_iterations: int = Field(3, ge=1, description="the fine cage's share of `iterations` when cage_levels is "
+                                 "2: the coarse cage runs the others at most, and the fine cage what its "
+                                 "stopping test leaves of the budget, ending by `fine_tolerance`")
     cage_method: Optional[Literal["voxel", "tetwild"]] = Field(
         None, description="how the cage is built (None: voxel for enclosing, tetwild for interior)")
     hks_eigenpairs: int = Field(100, ge=2)
@@ -56,6 +58,9 @@ class RegistrationConfig(StrictModel):
     tolerance: float = Field(3e-3, ge=0, description="each cage's iterations stop once the schedule is complete "
                              "and for `patience` iterations the mean closest-point distance has come within this "
                              "(relative) of its least value, or above it")
+    fine_tolerance: float = Field(1e-2, ge=0, description="the stopping test's tolerance on the fine cage "
+                                  "(cage_levels 2): a fine iteration costs several coarse ones, so it must gain "
+                                  "more to be worth running")
     patience: int = Field(3, ge=1, description="iterations in a row without an improvement of `tolerance` that end "
                           "a cage's iterations")
     lambda_fit: float = Field(1.0, gt=0)

@@ -5,8 +5,9 @@
 # k reaches k_max after 5 of the 10 iterations (delta 0.2). Add --landmarks FILE for large
 # articulations. Without a landmark file, the automatic landmarks the map at k = 2 leaves more
 # than twice the median residual away are left out (auto_landmark_trim), and the loop may run
-# 60 iterations (auto_iterations; the stopping test ends it sooner once the fit is flat): the
-# automatic landmarks are 1-4 % off, and closest points take over after they fade. Measured
+# 60 iterations (auto_iterations; the stopping test ends it sooner once the fit is flat, and
+# the fine cage runs what the coarse cage leaves of them): the automatic landmarks are 1-4 %
+# off, and closest points take over after they fade. Measured
 # in docs/guarantee.md and docs/registration.md.
 method: bsi
 align: none
