@@ -210,8 +210,9 @@ def test_the_stopping_test_ends_each_cages_iterations(pair):
 
 def test_the_fine_cage_runs_what_the_coarse_cage_leaves_of_the_budget(pair):
     """The coarse cage stops after iteration 2 (tolerance 1, patience 1) of the 6 it may run;
-    the fine cage, whose ``fine_tolerance`` 0 never counts an iteration as flat, then runs the
-    other 5 of the 8, not only its ``fine_iterations`` 2."""
+    the fine cage, whose ``fine_tolerance`` 0 counts an iteration as flat only when the distance
+    rises above its least (none does here), then runs the other 5 of the 8, not only its
+    ``fine_iterations`` 2; at ``fine_tolerance`` 1 it stops after its second."""
     cfg = dict(FAST, method="bsi", iterations=8, tolerance=1.0, patience=1, cage_levels=2, fine_iterations=2)
     assert register(*pair, dict(cfg, fine_tolerance=0.0)).metrics["iterations"] == 3 + 5
     assert register(*pair, dict(cfg, fine_tolerance=1.0)).metrics["iterations"] == 3 + 2

@@ -32,8 +32,8 @@ class RegistrationConfig(StrictModel):
                               "vertex must lie in the cage")
     cage_margin: float = Field(0.02, gt=0, le=1.0)
     cage_levels: int = Field(2, ge=1, le=2, description="2: coarse to fine. A grid cage (solid, voxel enclosing) "
-                             "of cage_tets tets runs the last fine_iterations; the iterations before run on its parent "
-                             "cells (the grid of twice the cell size, about a fifth of the tets), each fine tet inside "
+                             "of cage_tets tets runs what its parent cells (the grid of twice the cell size, about a "
+                             "fifth of the tets) leave of the iterations (fine_iterations), each fine tet inside "
                              "one coarse tet, so the map carries over exactly. Other cages: cage_tets/8 refined 1:8")
     fine_iterations: int = Field(3, ge=1, description="the fine cage's share of `iterations` when cage_levels is "
                                  "2: the coarse cage runs the others at most, and the fine cage what its "

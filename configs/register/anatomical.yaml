@@ -2,9 +2,10 @@
 # scales, open crown surfaces. An enclosing cage warps the space around the surface; a fine cage
 # (6000 tets) lets it follow the shape differences between individuals while every tet stays
 # within the bound. Coarse to fine: up to 30 iterations on the parent cells (about 1 300 tets),
-# the rest of the 45 on the 6000-tet cage while each gains 1 % (fine_tolerance). The aaap weight of the register defaults (1e-4) keeps the
-# Jacobians of neighbouring tets close, so that the cusps do not fold at k = 3.5, and fold repair
-# removes what is left. Measured in docs/registration.md and docs/guarantee.md.
+# the rest of the 45 on the 6000-tet cage while each gains 1 % (fine_tolerance). The aaap
+# weight of the register defaults (1e-4) keeps the Jacobians of neighbouring tets close, so that
+# the cusps do not fold at k = 3.5, and fold repair removes what is left. Measured in
+# docs/registration.md and docs/guarantee.md.
 method: bsi
 align: similarity
 cage: enclosing
