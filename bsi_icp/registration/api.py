@@ -456,14 +456,13 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
             W_fine = refine.refined_embedding(W, FV, FT, SV)
             parent = np.repeat(np.arange(len(CT)), 8)   # subdivide's children, 8 per parent in order
     timings["cage"] = time.perf_counter() - t0
+    stop = max(1, cfg.iterations - cfg.fine_iterations) if levels == 2 else None   # the coarse cage's bound
     say(f"cage: {cage_kind}, {cage.m} tets" + (f", then {fine.m} tets for the rest of the {cfg.iterations} "
-                                                f"iterations (the first {cfg.iterations - cfg.fine_iterations} at most "
-                                                f"on the coarse one)"
+                                                f"iterations (the first {stop} at most on the coarse one)"
                                                 if levels == 2 else "") + f" ({timings['cage']:.1f} s)")
 
     bar = _progress(progress, cfg)
     coarse_tets = None
-    stop = max(1, cfg.iterations - cfg.fine_iterations) if levels == 2 else None
     state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
                     keep_on_interrupt=keep_on_interrupt, stop=stop)
     if levels == 2 and state.interrupted is None:
@@ -473,9 +472,8 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         state.solver_state = refined_warm(state.solver_state, parent)
         cage, W = fine, W_fine
         # the rest of the budget, ended by the fine cage's own test
-        state = run_icp(cage, W, matcher(W), cfg.model_copy(update={"tolerance": cfg.fine_tolerance}),
-                        progress=bar, surface_faces=S.F, rest_surface=SV, keep_on_interrupt=keep_on_interrupt,
-                        state=state)
+        state = run_icp(cage, W, matcher(W), cfg, progress=bar, surface_faces=S.F, rest_surface=SV,
+                        keep_on_interrupt=keep_on_interrupt, state=state, tolerance=cfg.fine_tolerance)
     if state.interrupted is None:
         try:   # each round replaces the state only once complete
             state = repair_folds(cage, W, matcher(W), cfg, state, SV, S.F, progress=bar)

@@ -55,7 +55,8 @@ class RegistrationConfig(StrictModel):
                             "interior point stops (solver ipm or active; the solvers' own default is 1e-7): the "
                             "next iteration matches again, so a closer step moves the map little; feasibility "
                             "is kept to the solver's own tolerance either way")
-    tolerance: float = Field(3e-3, ge=0, description="each cage's iterations stop once the schedule is complete "
+    tolerance: float = Field(3e-3, ge=0, description="the cage's iterations (the coarse cage's with cage_levels "
+                             "2; the fine cage's end by fine_tolerance) stop once the schedule is complete "
                              "and for `patience` iterations the mean closest-point distance has come within this "
                              "(relative) of its least value, or above it")
     fine_tolerance: float = Field(1e-2, ge=0, description="the stopping test's tolerance on the fine cage "

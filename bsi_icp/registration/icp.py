@@ -63,7 +63,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
             cfg: RegistrationConfig, progress: Callable[[dict], None] | None = None,
             surface_faces: np.ndarray | None = None, rest_surface: np.ndarray | None = None,
             keep_on_interrupt: bool = False, state: ICPState | None = None,
-            stop: int | None = None, converge: bool = True) -> ICPState:
+            stop: int | None = None, converge: bool = True, tolerance: float | None = None) -> ICPState:
     """Run the ICP loop of ``cfg.method`` on the cage.
 
     ``match(deformed_surface (n_S, 3), iteration) -> (fit Quadratic over U.ravel(), stats, raw)``
@@ -74,16 +74,18 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
     to the iteration it stopped; otherwise it propagates.
     ``state``: continue from this state (its ``U`` on this cage, its history counting the
     iterations done) instead of the rest pose; ``stop``: end before this iteration (default
-    ``cfg.iterations``), or once converged when ``converge``.
+    ``cfg.iterations``), or once converged when ``converge``; ``tolerance``: the stopping test's
+    (default ``cfg.tolerance``).
 
     Converged: the schedule is complete (k at k_max, or λ_r at λ_r_min) and in each of the
     last ``cfg.patience`` iterations the mean closest-point distance of the matching
-    (``stats["mean_distance"]``, before its step) came within ``cfg.tolerance`` (relative) of
+    (``stats["mean_distance"]``, before its step) came within ``tolerance`` (relative) of
     the least one seen so far, or above it. Several iterations, because the distance may rise
     for one as matches move along the target while the map still improves; not the fit
     energy, which also falls as the landmark weights fade.
     """
     state = ICPState(U=cage.V.copy()) if state is None else state
+    tolerance = cfg.tolerance if tolerance is None else tolerance
     est = estimation(cfg.method)
     solver = est.solver(cfg)
     best, stalled, warm = None, 0, state.solver_state
@@ -98,7 +100,7 @@ def run_icp(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, int], 
                 raise
             state.stopped_by(exc)
             break
-        flat = best is not None and dist > best * (1.0 - cfg.tolerance)
+        flat = best is not None and dist > best * (1.0 - tolerance)
         stalled = stalled + 1 if flat and est.at_end_of_schedule(cfg, state.stage) else 0
         best = dist if best is None else min(best, dist)
         if converge and stalled >= cfg.patience:
