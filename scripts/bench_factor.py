@@ -33,10 +33,11 @@ from bsi_icp.sv.solvers.ipm_blocks import lmi_groups
 from bsi_icp.sv.solvers.ipm_newton import NewtonAssembler
 
 
-def newton_matrix(size: int) -> tuple[int, sp.csc_matrix]:
-    """The number of blocks of the bench's cold round and the lower triangle of its reduced
-    Newton matrix (CSC), the pattern the interior point factors at every iteration."""
-    mesh, tmpl = instance(size)
+def newton_matrix(size: int, cage=None) -> tuple[int, sp.csc_matrix]:
+    """The number of blocks of the bench's cold round (on its box cage of about ``size`` tets,
+    or on ``cage = (V, T)``) and the lower triangle of its reduced Newton matrix (CSC), the
+    pattern the interior point factors at every iteration."""
+    mesh, tmpl = instance(size, cage=cage)
     x0 = tmpl.initial_x(mesh.V)
     p = tmpl.round(closest_rotation(tmpl.base.blocks(x0)))
     if p.Aeq is not None and p.Aeq.shape[0]:

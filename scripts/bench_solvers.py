@@ -42,8 +42,11 @@ def bent_target(V: np.ndarray) -> np.ndarray:
     return np.c_[(Rr + y) * np.sin(th), (Rr + y) * np.cos(th) - Rr, V[:, 2] * stretch]
 
 
-def instance(target_tets: int, seed: int = 0, frac: float = 0.2, wfit: float = 10.0):
-    V, T = cage_of_size(target_tets)
+def instance(target_tets: int, seed: int = 0, frac: float = 0.2, wfit: float = 10.0, cage=None):
+    """The bench's step template on the box cage of about ``target_tets`` tets, or on
+    ``cage = (V, T)``: aaap plus soft pulls of a random ``frac`` of the vertices toward a bent,
+    stretched target, bsi with k = 1.5."""
+    V, T = cage_of_size(target_tets) if cage is None else cage
     mesh = TetMesh(V, T)
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(mesh.n, max(4, int(frac * mesh.n)), replace=False))

@@ -382,3 +382,24 @@ def test_state_start_keeps_the_held_blocks_and_centres_the_new_ones():
     again = record_state(groups, x_ref + d, Iterate(d, S, Y, np.zeros(0), np.zeros(0)), mu, mag)
     i0, S0, _ = again.blocks[groups[0].kind]
     assert np.array_equal(i0, np.sort(groups[0].idx)) and np.array_equal(S0, S[0][np.argsort(groups[0].idx)])
+
+
+def test_ipm_chooses_the_ordering_once_per_size_and_keeps_it_for_new_patterns(monkeypatch):
+    from bsi_icp.sv.solvers import pardiso, spd
+
+    if spd.default_backend() != "pardiso" or pardiso.library() is None:
+        pytest.skip("the ordering is chosen by fill with PARDISO only")
+    calls = []
+    least_fill = spd.least_fill
+    monkeypatch.setattr(spd, "least_fill", lambda L: calls.append(L.shape[0]) or least_fill(L))
+    monkeypatch.setattr(spd.SPDFactor, "PARDISO_METIS_MIN", 1)   # every pattern is "large"
+    a, b = instance("aaap", Space("bsi", 1.2)), instance("arap", Space("bsi", 1.2))
+    assert a.N == b.N   # one cage, two energies: two patterns of one size
+    solver = get_solver("ipm")
+    first = solver.solve(a)
+    chosen = solver._factor.ordering
+    second = solver.solve(b)
+    assert len(calls) == 1 and solver._factor.ordering == chosen   # analysed once by fill
+    for p, res in ((a, first), (b, second)):
+        assert res.certificate.certified
+        assert res.objective == pytest.approx(get_solver("clarabel").solve(p).objective, rel=1e-5, abs=1e-8)

@@ -80,23 +80,36 @@ def test_pardiso_refuses_another_pattern():
         f.refactor(_laplacian_3d(5, 1.0))
 
 
+def _laplacian_grid(nx: int, ny: int, nz: int, shift: float) -> sp.csc_matrix:
+    """The 7-point Laplacian of an nx × ny × nz grid plus ``shift`` I."""
+    T = [sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]) for n in (nx, ny, nz)]
+    I = [sp.identity(n) for n in (nx, ny, nz)]
+    L = sp.kron(sp.kron(T[0], I[1]), I[2]) + sp.kron(sp.kron(I[0], T[1]), I[2]) + sp.kron(sp.kron(I[0], I[1]), T[2])
+    return sp.csc_matrix(L + shift * sp.identity(nx * ny * nz))
+
+
 @pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
-def test_pardiso_orders_small_matrices_by_amd_and_large_ones_by_metis(monkeypatch):
+def test_pardiso_orders_small_matrices_by_amd_and_large_ones_by_the_least_fill(monkeypatch):
     rng = np.random.default_rng(5)
-    K = _laplacian_3d(9, 0.1)   # 729 unknowns
-    b = rng.standard_normal(K.shape[0])
+    cube = _laplacian_grid(12, 12, 12, 0.1)   # 1 728 unknowns: nested dissection fills less
+    bar = _laplacian_grid(3, 3, 200, 0.1)     # 1 800 unknowns along a thin bar: AMD fills less
+    monkeypatch.setattr(SPDFactor, "PARDISO_METIS_MIN", 2000)
+    small = SPDFactor(cube, backend="pardiso")
     monkeypatch.setattr(SPDFactor, "PARDISO_METIS_MIN", 1000)
-    small = SPDFactor(K, backend="pardiso")
-    monkeypatch.setattr(SPDFactor, "PARDISO_METIS_MIN", 500)
-    large = SPDFactor(K, backend="pardiso")
-    chosen = SPDFactor(K, backend="pardiso", ordering="amd")
-    assert (small.ordering, large.ordering, chosen.ordering) == ("amd", "metis", "amd")
-    assert (small._chol.iparm[1], large._chol.iparm[1]) == (0, 3)
-    assert small.nnz != large.nnz       # two orderings, two factors
-    for f in (small, large, chosen):
+    large, thin = SPDFactor(cube, backend="pardiso"), SPDFactor(bar, backend="pardiso")
+    chosen = SPDFactor(cube, backend="pardiso", ordering="amd")
+    assert (small.ordering, large.ordering, thin.ordering, chosen.ordering) == ("amd", "metis", "amd", "amd")
+    assert (small._chol.iparm[1], large._chol.iparm[1], thin._chol.iparm[1]) == (0, 3, 0)
+    for K in (cube, bar):   # the kept factor has the fewer nonzeros of the two orderings
+        L = sp.tril(K, format="csc")
+        fills = [pardiso.PardisoFactor(L, ordering=o).nnz for o in ("metis", "amd")]
+        kept = large if K is cube else thin
+        assert fills[0] != fills[1] and kept.nnz == min(fills)
+    for f, K in ((small, cube), (large, cube), (thin, bar), (chosen, cube)):
+        b = rng.standard_normal(K.shape[0])
         assert np.abs(K @ f.solve(b) - b).max() < 1e-9
     with pytest.raises(ValueError, match="ordering"):
-        pardiso.PardisoFactor(sp.tril(K, format="csc"), ordering="nested")
+        pardiso.PardisoFactor(sp.tril(cube, format="csc"), ordering="nested")
 
 
 @pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")

@@ -141,6 +141,9 @@ class IPMSolver:
     def __init__(self, settings: IPMSettings | None = None, **overrides):
         self.settings = settings_of(IPMSettings, settings, overrides)
         self._factor = None  # the last solve's BorderedFactor, reused on the same pattern
+        # the ordering the first analysis of each size chose, kept for that size's later patterns
+        # (the steps on one cage): SPDFactor's choice by fill analyses a pattern twice
+        self._orderings: dict[int, str] = {}
         self._exact = None
 
     @property
@@ -283,7 +286,12 @@ class IPMSolver:
                     # (the rounds of one Algorithm 2 run): its ordering and symbolic analysis
                     # are not redone
                     old = self._factor
-                    lu = old.refactor(Kf) if old is not None and old.same_pattern(Kf) else BorderedFactor(Kf)
+                    if old is not None and old.same_pattern(Kf):
+                        lu = old.refactor(Kf)
+                    else:
+                        lu = BorderedFactor(Kf, ordering=self._orderings.get(Kf.shape[0]))
+                        if lu.ordering is not None:
+                            self._orderings.setdefault(Kf.shape[0], lu.ordering)
                     self._factor = lu
                 else:
                     lu.refactor(Kf)

@@ -107,9 +107,11 @@ class BorderedFactor:
     order it last themselves, where it adds one row to L, and are faster on the whole matrix
     than split: they get it whole (``split`` None: split for SuperLU only). The split and the symbolic
     analysis are made once; ``refactor`` takes new values on the same pattern (every iteration
-    of one solve)."""
+    of one solve). ``ordering``: the sparse factor's fill-reducing ordering (None: SPDFactor's
+    default); the property ``ordering``, the one the analysis used."""
 
-    def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0, split: bool | None = None):
+    def __init__(self, K: sp.csc_matrix, dense_factor: float = 10.0, split: bool | None = None,
+                 ordering: str | None = None):
         from . import spd
 
         K = sp.csc_matrix(K)
@@ -123,6 +125,7 @@ class BorderedFactor:
                  else np.zeros(n, bool))
         self.d_idx, self.s_idx = np.flatnonzero(dense), np.flatnonzero(~dense)
         self.spd = None
+        self._ordering = ordering   # the sparse factor's (None: SPDFactor's default)
         self._pattern = (K.indptr.copy(), K.indices.copy())
         if len(self.d_idx):
             # the three parts' values are fixed positions in K's data: found once by slicing a
@@ -139,6 +142,10 @@ class BorderedFactor:
             Cl = Kp[self.d_idx][:, self.d_idx].toarray()
             self._C = (Cl + np.tril(Cl, -1).T).astype(np.int64) - 1
         self.refactor(K)
+
+    @property
+    def ordering(self) -> str | None:
+        return None if self.spd is None else self.spd.ordering
 
     def same_pattern(self, K: sp.csc_matrix) -> bool:
         return (K.shape[0] + 1 == len(self._pattern[0]) and K.nnz == len(self._pattern[1])
@@ -161,7 +168,7 @@ class BorderedFactor:
         else:
             A = K
         if self.spd is None:
-            self.spd = SPDFactor(A, lower=True)
+            self.spd = SPDFactor(A, lower=True, ordering=self._ordering)
         else:
             self.spd.refactor(A)
         if len(self.d_idx):

@@ -90,15 +90,31 @@ def _with_diagonal(L: sp.csc_matrix) -> sp.csc_matrix:
     return out
 
 
+def least_fill(L: sp.csc_matrix):
+    """PARDISO's analysis of the lower triangle ``L`` (CSC) under METIS and under AMD; returns
+    the :class:`.pardiso.PardisoFactor` whose factor has fewer nonzeros (METIS on a tie).
+    Nested dissection fills less on compact cages, AMD on a body's thin limbs: on the solid cage
+    of the jump source (7 992 tets) AMD's factor has 14 % fewer nonzeros and refactors in 25 ms
+    against 38 ms (``scripts/bench_ordering.py``). The nonzeros rather than the flops, because
+    factors of these sizes run at the speed of their memory traffic."""
+    from .pardiso import PardisoFactor
+
+    metis = PardisoFactor(L, ordering="metis")
+    amd = PardisoFactor(L, ordering="amd")
+    return metis if metis.nnz <= amd.nnz else amd
+
+
 class SPDFactor:
     """Cholesky K = LLᵀ (PARDISO or CHOLMOD, supernodal, ordering analysed once) or SuperLU LU.
 
     ``backend``: "pardiso", "cholmod", "superlu" or None (:func:`default_backend`).
     ``ordering``: the fill-reducing ordering ("metis" or "amd"; CHOLMOD takes its other names
-    too). None takes METIS (nested dissection) from ``PARDISO_METIS_MIN`` unknowns up with
-    PARDISO and from ``METIS_MIN`` up with CHOLMOD, and AMD below: AMD fills less on the small
-    irregular cages of registrations, METIS on the large regular ones (docs/solver.md,
-    "Factorization backends")."""
+    too). None takes AMD below ``PARDISO_METIS_MIN`` unknowns with PARDISO; from there up
+    PARDISO analyses the pattern under both and keeps the ordering whose factor has fewer
+    nonzeros (:func:`least_fill`; ``ordering`` then records which): nested dissection fills
+    less on compact cages, AMD on the thin limbs of a body's (docs/solver.md, "Factorization
+    backends"). CHOLMOD takes METIS (nested dissection) from ``METIS_MIN`` unknowns up, AMD
+    below."""
 
     METIS_MIN = 2000
     PARDISO_METIS_MIN = 5000
@@ -115,11 +131,12 @@ class SPDFactor:
         if self.backend == "pardiso":
             from .pardiso import PardisoFactor
 
-            if ordering is None:
-                ordering = "metis" if K.shape[0] >= self.PARDISO_METIS_MIN else "amd"
-            self.ordering = ordering
             # the analysis; refactor below factors
-            self._chol = PardisoFactor(self._lower(K), ordering=ordering)
+            if ordering is None and K.shape[0] >= self.PARDISO_METIS_MIN:
+                self._chol = least_fill(self._lower(K))
+            else:
+                self._chol = PardisoFactor(self._lower(K), ordering=ordering or "amd")
+            self.ordering = self._chol.ordering
         if self.backend == "cholmod":
             if ordering is None:
                 ordering = "metis" if K.shape[0] >= self.METIS_MIN else "amd"
