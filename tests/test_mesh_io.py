@@ -134,3 +134,55 @@ def test_tetmesh_roundtrip_and_surface_only_error(tmp_path):
         load_tetmesh(save_surface(tmp_path / "s.obj", Vs, Fs))
     with pytest.raises(MeshError, match="volume cells"):
         load_surface(p)
+
+
+PLAIN_OBJ = (b"# comment\r\nmtllib m.mtl\no body\ns off\nv 0 0 0 1 0 0\r\nv 1.5e0 0 0 0 1 0\nv 0 1 -0.0 0 0 1\n"
+             b"v .5 .5 1. 1 1 1\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\r\nf 1/1/1 3/1/1 4/1/1 \nf 2/1/1 4/1/1 3/1/1\n")
+
+
+def test_a_plain_obj_reads_as_trimesh_reads_it_without_importing_trimesh(tmp_path):
+    import subprocess
+    import sys
+
+    from bsi_icp.mesh import io
+
+    p = tmp_path / "plain.obj"
+    p.write_bytes(PLAIN_OBJ)
+    fast, ref = io._read_plain_obj(PLAIN_OBJ), io._read_trimesh(p, "obj", PLAIN_OBJ)
+    assert fast is not None
+    for a, b in zip(fast, ref):
+        np.testing.assert_array_equal(a, b)
+        assert a.dtype == b.dtype
+    code = ("import sys; from bsi_icp.mesh.io import load_surface; s = load_surface(sys.argv[1]); "
+            "print(len(s.V), len(s.F), 'trimesh' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["4", "3", "False"]
+    # indented lines are statements too (trimesh skips an indented v line)
+    V, F = io._read_plain_obj(b"  v 0 0 0\n\tv 1 0 0\nv 0 1 0\n f 1 2 3\n")
+    np.testing.assert_array_equal(V, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(F, [[0, 1, 2]])
+
+
+@pytest.mark.parametrize("text", [b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n",   # a quad
+                                  b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n",          # relative indices
+                                  b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n",             # past the list
+                                  b"v 0 0 0\nv inf 0 0\nv 0 1 0\nf 1 2 3\n",           # not a number
+                                  b"v 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"])              # two coordinates
+def test_any_other_obj_is_left_to_trimesh(text):
+    from bsi_icp.mesh import io
+
+    assert io._read_plain_obj(text) is None
+
+
+def test_the_shared_objs_read_the_same_by_both_readers():
+    from bsi_icp.mesh import io
+
+    paths = sorted((DATA / "human").glob("*.obj"))
+    if not paths:
+        pytest.skip("../shared/data is absent")
+    for p in paths:
+        data = p.read_bytes()
+        fast, ref = io._read_plain_obj(data), io._read_trimesh(p, "obj", data)
+        assert fast is not None, p
+        for a, b in zip(fast, ref):
+            np.testing.assert_array_equal(a, b)

@@ -141,6 +141,29 @@ def _absolute_obj_indices(data: bytes) -> bytes:
     return b"\n".join(out)
 
 
+_NUM = rb"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
+_PLAIN_V = re.compile(rb"^[ \t]*v[ \t]+(" + _NUM + rb")[ \t]+(" + _NUM + rb")[ \t]+(" + _NUM + rb")"
+                      rb"(?:[ \t]+" + _NUM + rb"){0,3}[ \t]*\r?$", re.M)
+_PLAIN_F = re.compile(rb"^[ \t]*f[ \t]+([1-9][0-9]*)(?:/[0-9]*){0,2}[ \t]+([1-9][0-9]*)(?:/[0-9]*){0,2}"
+                      rb"[ \t]+([1-9][0-9]*)(?:/[0-9]*){0,2}[ \t]*\r?$", re.M)
+
+
+def _read_plain_obj(data: bytes):
+    """(V, F) in file order of an OBJ whose ``v`` lines hold 3 coordinates (and at most 3 more
+    numbers, e.g. a colour) and whose ``f`` lines are triangles of positive indices within the
+    vertex list, read by two regular expressions; None for any other OBJ (trimesh reads it).
+    The most common OBJ, and it spares importing trimesh (0.4 s)."""
+    nv, nf = len(_OBJ_VERTEX.findall(data)), len(_OBJ_FACE.findall(data))
+    v, f = _PLAIN_V.findall(data), _PLAIN_F.findall(data)
+    if not f or len(v) != nv or len(f) != nf:
+        return None
+    V = np.array(v, dtype=np.float64)   # decimal text to the nearest double, as float() does
+    F = np.array(f, dtype=np.int64) - 1
+    if F.max() >= len(V):
+        return None   # trimesh's path names the face
+    return V, F
+
+
 class _PastIndex(Exception):
     """trimesh met a face index past the vertex list (meshio's reader then names the face)."""
 
@@ -253,8 +276,9 @@ def _read_file(path: Path, fmt: str):
     data = path.read_bytes() if fmt in ("obj", "off") else b""
     tri = m = None
     if fmt == "obj" and _OBJ_FACE.search(data):
+        tri = _read_plain_obj(data)
         try:
-            tri = _read_trimesh(path, fmt, data)    # meshio misreads colours, -k, v/vt/vn
+            tri = tri or _read_trimesh(path, fmt, data)    # meshio misreads colours, -k, v/vt/vn
         except _PastIndex:
             try:
                 m = _read_meshio(path, fmt)
