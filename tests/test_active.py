@@ -160,3 +160,23 @@ def test_the_one_extra_refit_in_closed_form_equals_the_qp():
     # an empty interval, and an objective unbounded on it
     assert _interval_qp(1.0, 0.0, np.array([1.0, -1.0]), np.array([-1.0, -1.0]), 0.0) is None
     assert _interval_qp(0.0, 1.0, np.array([1.0]), np.array([1.0]), 0.0) is None
+
+
+@pytest.mark.parametrize("space", [Space("bsi", 1.2), Space("bi", 1.3)])
+def test_each_relaxation_measures_the_blocks_once_for_its_minimizer_and_its_refit(monkeypatch, space):
+    # the blocks A_j depend on U alone, so the re-fit of the extras (bsi's scale) keeps the
+    # measures of the relaxation's minimizer, and the certificate takes them too
+    from bsi_icp.sv.step import StepProblem
+
+    p = instance("aaap", space)
+    solver = get_solver("active")
+    first = solver.solve(p)
+    calls = []
+    measure = StepProblem.block_measures
+    monkeypatch.setattr(StepProblem, "block_measures",
+                        lambda self, x: calls.append(self is p) or measure(self, x))
+    again = solver.solve(p, warm=first.warm)
+    # the seed at the warm x, then one per relaxation (the full problem's only)
+    assert sum(calls) == 1 + again.info.solves
+    assert again.certificate.certified
+    assert again.objective == pytest.approx(first.objective, rel=1e-6)

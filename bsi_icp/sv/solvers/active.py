@@ -228,14 +228,14 @@ class ActiveSetSolver:
                 cols.update(np.unique(sp.csr_matrix(b.G).indices).tolist())
         return np.array(sorted(c for c in cols if not (U.start <= c < U.stop)), dtype=np.int64)
 
-    def _refit(self, p: StepProblem, x: np.ndarray, ecols: np.ndarray) -> np.ndarray | None:
-        """Best extras for the map of x: the bounds are linear in them once A is fixed.
-        Returns the new x, or None when no choice of the extras satisfies every block."""
+    def _refit(self, p: StepProblem, x: np.ndarray, ecols: np.ndarray, meas: dict) -> np.ndarray | None:
+        """Best extras for the map of x, whose block measures are ``meas``: the bounds are
+        linear in them once A is fixed. Returns the new x, or None when no choice of the
+        extras satisfies every block."""
         if len(ecols) == 0:
             return x
         import clarabel
 
-        meas = p.block_measures(x)
         fixed = x.copy()
         fixed[ecols] = 0.0
         rows, rhs = [], []
@@ -329,7 +329,9 @@ class ActiveSetSolver:
             keep |= np.stack(block_slack(problem, x_prev)) < cfg.near
         keep &= has
         ecols = self._extras(problem)
-        iters, solves, x = 0, 0, None
+        # the blocks A_j do not depend on the extras: x and its re-fit share their measures
+        blocks_of_u = len(ecols) == 0 or sp.csc_matrix(problem.J)[:, ecols].nnz == 0
+        iters, solves, x, meas = 0, 0, None, None
         tol = cfg.cert_tol
         # the first relaxation starts from the round's warm iterate, from further inside when
         # the rotations turned far since its round; one that follows the unconstrained QP
@@ -367,14 +369,16 @@ class ActiveSetSolver:
             if full:
                 break
             scale = 1e-9 * max(1.0, abs(problem.objective(x)))
-            xr = self._refit(problem, x, ecols)
+            meas = problem.block_measures(x)   # measured once for x and (blocks_of_u) its re-fit
+            xr = self._refit(problem, x, ecols, meas)
             if xr is not None:
-                up, lo = block_slack(problem, xr)
+                meas_r = meas if blocks_of_u else problem.block_measures(xr)
+                up, lo = block_slack(problem, xr, meas_r)
                 viol = (up < -tol) | (lo < -tol)
                 if not viol.any() and problem.objective(xr) <= problem.objective(x) + scale:
-                    x = xr  # feasible, with the relaxation's (lower-bound) objective: optimal
+                    x, meas = xr, meas_r  # feasible, with the relaxation's (lower-bound) objective: optimal
                     break
-            slack = np.stack(block_slack(problem, x))      # (2, m), +inf where no bound
+            slack = np.stack(block_slack(problem, x, meas))      # (2, m), +inf where no bound
             viol = slack < -tol
             if not viol.any():
                 break  # the relaxation's own minimizer is feasible: optimal
@@ -390,7 +394,8 @@ class ActiveSetSolver:
             if not add.any():
                 add = has & ~keep
             keep |= add
-        meas = problem.block_measures(x)
+        if meas is None or full:   # x is a relaxation's minimizer, or its re-fit, measured above
+            meas = problem.block_measures(x)
         cert = certify(problem, x, cfg.cert_tol, meas)
         full_resolve = not cert.certified
         if full_resolve:
