@@ -329,7 +329,7 @@ class ActiveSetSolver:
             keep |= np.stack(block_slack(problem, x_prev)) < cfg.near
         keep &= has
         ecols = self._extras(problem)
-        # the blocks A_j do not depend on the extras: x and its re-fit share their measures
+        # whether the blocks A_j leave the extras out, so that x and its re-fit share their measures
         blocks_of_u = len(ecols) == 0 or sp.csc_matrix(problem.J)[:, ecols].nnz == 0
         iters, solves, x, meas = 0, 0, None, None
         tol = cfg.cert_tol
@@ -394,7 +394,7 @@ class ActiveSetSolver:
             if not add.any():
                 add = has & ~keep
             keep |= add
-        if meas is None or full:   # x is a relaxation's minimizer, or its re-fit, measured above
+        if meas is None or full:   # measured in the loop, unless the last relaxation was the full problem
             meas = problem.block_measures(x)
         cert = certify(problem, x, cfg.cert_tol, meas)
         full_resolve = not cert.certified
