@@ -330,7 +330,7 @@ class ActiveSetSolver:
         keep &= has
         ecols = self._extras(problem)
         # whether the blocks A_j leave the extras out, so that x and its re-fit share their measures
-        blocks_of_u = len(ecols) == 0 or sp.csc_matrix(problem.J)[:, ecols].nnz == 0
+        blocks_of_u = len(ecols) == 0 or not np.isin(sp.csr_matrix(problem.J).indices, ecols).any()
         iters, solves, x, meas = 0, 0, None, None
         tol = cfg.cert_tol
         # the first relaxation starts from the round's warm iterate, from further inside when
