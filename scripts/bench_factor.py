@@ -53,12 +53,12 @@ def newton_matrix(size: int, cage=None) -> tuple[int, sp.csc_matrix]:
     return p.m, K
 
 
-def factor_times(L: sp.csc_matrix, single: bool, reps: int = 3) -> dict:
+def factor_times(L: sp.csc_matrix, single: bool, reps: int = 3, ordering: str = "metis") -> dict:
     """Analysis, best and worst of ``reps`` refactorizations, one solve and its relative
     residual (single: then after one refinement step in double), L's nonzeros and the
-    factorization's flops as PARDISO reports them."""
+    factorization's flops as PARDISO reports them, under PARDISO's ``ordering``."""
     t = time.perf_counter()
-    f = pardiso.PardisoFactor(L, single=single, report_flops=True)
+    f = pardiso.PardisoFactor(L, single=single, report_flops=True, ordering=ordering)
     analysis = time.perf_counter() - t
     ts = []
     for _ in range(reps):

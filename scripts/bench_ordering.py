@@ -17,32 +17,21 @@ Prints numbers, not verdicts. Needs MKL (the extra ``mkl``).
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import scipy.sparse as sp
 
-from bench_factor import newton_matrix
+from bench_factor import factor_times, newton_matrix
 from bsi_icp.mesh.io import load_surface
 from bsi_icp.mesh.solid_cage import solid_cells
 from bsi_icp.sv.solvers import pardiso, spd
 
 
 def orderings(L: sp.csc_matrix, reps: int = 5) -> dict:
-    """Per ordering: nonzeros of L, GFlop, analysis seconds and the best of ``reps``
-    refactorizations; and the ordering ``spd.least_fill`` keeps."""
-    out = {}
-    for name in ("metis", "amd"):
-        t = time.perf_counter()
-        f = pardiso.PardisoFactor(L, ordering=name, report_flops=True)
-        analysis = time.perf_counter() - t
-        f.refactor(L)
-        best = float("inf")
-        for _ in range(reps):
-            t = time.perf_counter()
-            f.refactor(L)
-            best = min(best, time.perf_counter() - t)
-        out[name] = {"nnzL": f.nnz, "gflop": f.gflops, "analysis": analysis, "refactor": best}
+    """Per ordering, ``bench_factor.factor_times`` in double precision (nonzeros of L, GFlop,
+    the analysis and the best of ``reps`` refactorizations); and the ordering
+    ``spd.least_fill`` keeps."""
+    out = {name: factor_times(L, False, reps, ordering=name) for name in ("metis", "amd")}
     out["kept"] = spd.least_fill(L).ordering
     return out
 
@@ -73,7 +62,7 @@ def main():
         for o in ("metis", "amd"):
             v = r[o]
             print(f"{name:<26} {m:6d} {L.shape[0]:6d} {o:<8} {v['nnzL']:9d} {v['gflop'] or 0:6.3f} "
-                  f"{1e3 * v['analysis']:11.1f} {1e3 * v['refactor']:11.2f}  {'*' if r['kept'] == o else ''}",
+                  f"{1e3 * v['analysis']:11.1f} {1e3 * v['best']:11.2f}  {'*' if r['kept'] == o else ''}",
                   flush=True)
 
 

@@ -13,11 +13,16 @@ BACKENDS = (["superlu"] + (["cholmod"] if spd.analyze is not None else [])
             + (["pardiso"] if pardiso.library() is not None else []))
 
 
+def _laplacian_grid(nx: int, ny: int, nz: int, shift: float) -> sp.csc_matrix:
+    """The 7-point Laplacian of an nx × ny × nz grid plus ``shift`` I."""
+    T = [sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]) for n in (nx, ny, nz)]
+    I = [sp.identity(n) for n in (nx, ny, nz)]
+    L = sp.kron(sp.kron(T[0], I[1]), I[2]) + sp.kron(sp.kron(I[0], T[1]), I[2]) + sp.kron(sp.kron(I[0], I[1]), T[2])
+    return sp.csc_matrix(L + shift * sp.identity(nx * ny * nz))
+
+
 def _laplacian_3d(n: int, shift: float) -> sp.csc_matrix:
-    I = sp.identity(n)
-    T = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
-    L = sp.kron(sp.kron(T, I), I) + sp.kron(sp.kron(I, T), I) + sp.kron(sp.kron(I, I), T)
-    return sp.csc_matrix(L + shift * sp.identity(n ** 3))
+    return _laplacian_grid(n, n, n, shift)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -78,14 +83,6 @@ def test_pardiso_refuses_another_pattern():
     f = SPDFactor(_laplacian_3d(4, 1.0), backend="pardiso")
     with pytest.raises(ValueError, match="pattern"):
         f.refactor(_laplacian_3d(5, 1.0))
-
-
-def _laplacian_grid(nx: int, ny: int, nz: int, shift: float) -> sp.csc_matrix:
-    """The 7-point Laplacian of an nx × ny × nz grid plus ``shift`` I."""
-    T = [sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]) for n in (nx, ny, nz)]
-    I = [sp.identity(n) for n in (nx, ny, nz)]
-    L = sp.kron(sp.kron(T[0], I[1]), I[2]) + sp.kron(sp.kron(I[0], T[1]), I[2]) + sp.kron(sp.kron(I[0], I[1]), T[2])
-    return sp.csc_matrix(L + shift * sp.identity(nx * ny * nz))
 
 
 @pytest.mark.skipif(pardiso.library() is None, reason="MKL (extra 'mkl') not installed")
