@@ -3,7 +3,7 @@
 import numpy as np
 import open3d as o3d
 
-from bsi_icp.mesh.closest import SurfaceIndex, closest_on_triangles, vertex_normals
+from bsi_icp.mesh.closest import SurfaceIndex, vertex_normals
 
 
 def _brute(P, V, F):
@@ -54,18 +54,31 @@ def test_closest_points_match_brute_force():
     np.testing.assert_allclose(c.interpolate(V), c.points, atol=1e-12)
 
 
+def _one_triangle(A, B, C):
+    return SurfaceIndex(np.array([A, B, C], float), np.array([[0, 1, 2]]))
+
+
 def test_triangle_regions():
-    A, B, C = np.array([[0, 0, 0.0]]), np.array([[1, 0, 0.0]]), np.array([[0, 1, 0.0]])
-    for p, q in [([0.2, 0.3, 1], [0.2, 0.3, 0]), ([-1, -1, 0], [0, 0, 0]), ([2, -1, 0], [1, 0, 0]),
-                 ([0.5, -1, 2], [0.5, 0, 0]), ([1, 1, 0], [0.5, 0.5, 0]), ([-1, 0.5, 0], [0, 0.5, 0])]:
-        pts, b = closest_on_triangles(np.array([p], float), A, B, C)
-        np.testing.assert_allclose(pts[0], q, atol=1e-12)
+    index = _one_triangle([0, 0, 0], [1, 0, 0], [0, 1, 0])
+    for p, q, b in [([0.2, 0.3, 1], [0.2, 0.3, 0], [0.5, 0.2, 0.3]),      # face
+                    ([-1, -1, 0], [0, 0, 0], [1, 0, 0]),                   # corner A
+                    ([2, -1, 0], [1, 0, 0], [0, 1, 0]),                    # corner B
+                    ([-0.5, 2, 1], [0, 1, 0], [0, 0, 1]),                  # corner C
+                    ([0.5, -1, 2], [0.5, 0, 0], [0.5, 0.5, 0]),            # edge AB
+                    ([1, 1, 0], [0.5, 0.5, 0], [0, 0.5, 0.5]),             # edge BC
+                    ([-1, 0.5, 0], [0, 0.5, 0], [0.5, 0, 0.5])]:           # edge CA
+        c = index.query(np.array([p], float))
+        np.testing.assert_allclose(c.points[0], q, atol=1e-12)
+        np.testing.assert_allclose(c.bary[0], b, atol=1e-12)
+        np.testing.assert_allclose(c.dist[0], np.linalg.norm(np.subtract(p, q)), atol=1e-12)
 
 
 def test_degenerate_triangle_uses_edges():
-    A, B, C = np.array([[0, 0, 0.0]]), np.array([[1, 0, 0.0]]), np.array([[2, 0, 0.0]])
-    pts, b = closest_on_triangles(np.array([[1.5, 1.0, 0.0]]), A, B, C)
-    np.testing.assert_allclose(pts[0], [1.5, 0, 0], atol=1e-12)
+    for V in ([0, 0, 0.0], [1, 0, 0.0], [2, 0, 0.0]), ([0, 0, 0.0], [0, 0, 0.0], [0, 0, 0.0]):
+        c = _one_triangle(*V).query(np.array([[1.5, 1.0, 0.0]]))
+        q = np.clip([1.5, 0, 0], 0, np.max(V))
+        np.testing.assert_allclose(c.points[0], q, atol=1e-12)
+        np.testing.assert_allclose(c.bary[0] @ np.array(V), q, atol=1e-12)
 
 
 def test_point_cloud_nearest():

@@ -134,8 +134,7 @@ def voxel_enclosing_cells(V: np.ndarray, F: np.ndarray, target_tets: int, margin
         if np.prod(n) > 4e6:
             return None
         ijk, c = _cell_centres(lo, n, h)
-        d = index.query(c).dist
-        return ijk[d <= pad + 0.5 * np.sqrt(3) * h], lo, n
+        return ijk[index.within(c, pad + 0.5 * np.sqrt(3) * h)], lo, n
 
     def count(h):
         k = kept(h)

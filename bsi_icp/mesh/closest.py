@@ -1,14 +1,16 @@
 """Closest points on a triangle mesh (or a point cloud), as barycentric coordinates.
 
-``SurfaceIndex(V, F)`` is built once per surface (an open3d ``RaycastingScene`` for a mesh,
-a ``cKDTree`` for a point cloud) and answers ``query(P)``: for each query point its closest
-point on the surface ``c = Σ_k β_k V[corners_k]``, the triangle id, the barycentrics
-``β (n, 3)`` (β ≥ 0, Σβ = 1) and the distance. Because c is a fixed combination of three
-vertices, a closest point on a surface that moves with its vertices stays linear in them.
+``SurfaceIndex(V, F)`` is built once per surface (a bounding-volume hierarchy of the
+triangles, mesh.bvh, for a mesh; a ``cKDTree`` for a point cloud) and answers ``query(P)``:
+for each query point its closest point on the surface ``c = Σ_k β_k V[corners_k]``, the
+triangle id, the barycentrics ``β (n, 3)`` (β ≥ 0, Σβ = 1) and the distance, all exact in
+float64. Because c is a fixed combination of three vertices, a closest point on a surface that
+moves with its vertices stays linear in them. ``moved(V)`` is the index of the same triangles
+at new vertex positions: the hierarchy is kept and only its boxes are recomputed, which costs
+a twentieth of a new one (the deformed source, matched again at every ICP iteration).
+``within(P, r)`` says which points lie within r of the surface, visiting only the boxes
+nearer than r.
 
-open3d works in float32; we query in coordinates centred on the surface's bounding box and
-then recompute the exact closest point on the returned triangle in float64 (Ericson,
-"Real-Time Collision Detection", 5.1.5), so the points lie exactly on the triangle.
 For a point cloud the closest point is the nearest sample: ``corners = (i, i, i)``,
 ``β = (1, 0, 0)``.
 """
@@ -20,6 +22,8 @@ from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from . import bvh
 
 
 @dataclass
@@ -40,61 +44,6 @@ class Closest:
                 + b[:, 2] * values[self.corners[:, 2]])
 
 
-def closest_on_triangles(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray):
-    """Exact closest points of ``P (n, 3)`` on triangles ``(A, B, C)`` (each ``(n, 3)``):
-    returns ``points (n, 3)`` and barycentrics ``(n, 3)`` of (A, B, C). Degenerate triangles
-    fall back to their closest edge."""
-    P, A, B, C = (np.asarray(x, dtype=float) for x in (P, A, B, C))
-    n = len(P)
-    ab, ac, ap = B - A, C - A, P - A
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    bp = P - B
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    cp = P - C
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    bary = np.zeros((n, 3))
-    done = np.zeros(n, bool)
-
-    def put(mask, b):
-        nonlocal done
-        m = mask & ~done
-        bary[m] = b[m] if b.ndim == 2 else b
-        done |= m
-
-    with np.errstate(divide="ignore", invalid="ignore"):
-        put((d1 <= 0) & (d2 <= 0), np.array([1.0, 0, 0]))                       # vertex A
-        put((d3 >= 0) & (d4 <= d3), np.array([0, 1.0, 0]))                      # vertex B
-        put((d6 >= 0) & (d5 <= d6), np.array([0, 0, 1.0]))                      # vertex C
-        v = d1 / (d1 - d3)
-        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), np.c_[1 - v, v, np.zeros(n)])    # edge AB
-        w = d2 / (d2 - d6)
-        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), np.c_[1 - w, np.zeros(n), w])    # edge AC
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), np.c_[np.zeros(n), 1 - w, w])  # BC
-        den = va + vb + vc
-        v, w = vb / den, vc / den
-        inside = np.c_[1 - v - w, v, w]
-    ok = np.isfinite(inside).all(axis=1)
-    put(ok, inside)
-    if not done.all():  # degenerate triangles: best of the three clamped edges
-        r = ~done
-        cands = []
-        for (i, X, Y) in ((0, A, B), (1, B, C), (2, C, A)):
-            e = Y[r] - X[r]
-            t = np.clip(_dot(P[r] - X[r], e) / np.maximum(_dot(e, e), 1e-300), 0, 1)
-            b = np.zeros((r.sum(), 3))
-            b[:, i], b[:, (i + 1) % 3] = 1 - t, t
-            q = X[r] + t[:, None] * e
-            cands.append((np.linalg.norm(P[r] - q, axis=1), b))
-        k = np.argmin(np.stack([c[0] for c in cands]), axis=0)
-        bary[r] = np.stack([c[1] for c in cands])[k, np.arange(r.sum())]
-    points = bary[:, :1] * A + bary[:, 1:2] * B + bary[:, 2:] * C
-    return points, bary
-
-
 def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
@@ -103,20 +52,24 @@ class SurfaceIndex:
     """Closest-point queries on a fixed surface ``V (n, 3)``, ``F (m, 3)`` (``F`` empty or
     None: a point cloud). Build once, query many times."""
 
-    def __init__(self, V: np.ndarray, F: np.ndarray | None = None):
+    def __init__(self, V: np.ndarray, F: np.ndarray | None = None, hierarchy: bvh.Hierarchy | None = None):
         self.V = np.ascontiguousarray(V, dtype=float)
         self.F = np.zeros((0, 3), np.int64) if F is None else np.ascontiguousarray(F, dtype=np.int64)
         self.is_point_cloud = len(self.F) == 0
-        self.origin = 0.5 * (self.V.min(axis=0) + self.V.max(axis=0))
         if self.is_point_cloud:
             self._tree = cKDTree(self.V)
         else:
-            import open3d as o3d
+            self._bvh = bvh.build(self.V, self.F) if hierarchy is None else hierarchy
 
-            self._o3d = o3d
-            self._scene = o3d.t.geometry.RaycastingScene()
-            self._scene.add_triangles(o3d.core.Tensor((self.V - self.origin).astype(np.float32)),
-                                      o3d.core.Tensor(self.F.astype(np.uint32)))
+    def moved(self, V: np.ndarray) -> "SurfaceIndex":
+        """The index of the same faces with their vertices at ``V (n, 3)``: the hierarchy kept,
+        its boxes refitted (a point cloud is indexed anew)."""
+        if self.is_point_cloud:
+            return SurfaceIndex(V, None)
+        V = np.ascontiguousarray(V, dtype=float)
+        if V.shape != self.V.shape:
+            raise ValueError(f"moved: {V.shape} vertices for an index of {self.V.shape}")
+        return SurfaceIndex(V, self.F, bvh.refit(self._bvh, V, self.F))
 
     @cached_property
     def face_normals(self) -> np.ndarray:
@@ -129,6 +82,7 @@ class SurfaceIndex:
         return vertex_normals(self.V, None if self.is_point_cloud else self.F)
 
     def query(self, P: np.ndarray) -> Closest:
+        """The closest surface point of each of ``P (q, 3)``."""
         P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)
         if self.is_point_cloud:
             d, i = self._tree.query(P)
@@ -136,13 +90,15 @@ class SurfaceIndex:
             bary = np.zeros((len(P), 3))
             bary[:, 0] = 1.0
             return Closest(self.V[i], d, np.full(len(P), -1, np.int64), np.c_[i, i, i], bary)
-        o3d = self._o3d
-        r = self._scene.compute_closest_points(o3d.core.Tensor((P - self.origin).astype(np.float32)))
-        face = r["primitive_ids"].numpy().astype(np.int64)
-        corners = self.F[face]
-        pts, bary = closest_on_triangles(P, self.V[corners[:, 0]], self.V[corners[:, 1]],
-                                         self.V[corners[:, 2]])
-        return Closest(pts, np.linalg.norm(P - pts, axis=1), face, corners, bary)
+        face, bary, pts, dist = bvh.query(self._bvh, P)
+        return Closest(pts, dist, face, self.F[face], bary)
+
+    def within(self, P: np.ndarray, radius: float) -> np.ndarray:
+        """``(q,)`` bool: whether each of ``P (q, 3)`` lies within ``radius`` of the surface."""
+        P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)
+        if self.is_point_cloud:
+            return self._tree.query(P, distance_upper_bound=np.nextafter(radius, np.inf))[0] <= radius
+        return bvh.query(self._bvh, P, radius=radius)[3] <= radius
 
 
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:

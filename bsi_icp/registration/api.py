@@ -332,6 +332,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         Bad inputs or configuration, with a one-line message naming the file or field.
     """
     from ..mesh import hks as hks_mod
+    from ..mesh.closest import SurfaceIndex
     from . import align as align_mod, correspondences as corr_mod
 
     cfg = _as_config(config)
@@ -411,9 +412,14 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         landmark_trim_floor=AUTO_LANDMARK_FLOOR * diag, landmark_trim_from=schedule_end(cfg))
 
     def matcher(W):
+        index = None   # the deformed source's closest-point index: built once, then refitted
+
         def match(surf: np.ndarray, n: int):
+            nonlocal index
+            index = SurfaceIndex(surf, S.F) if index is None else index.moved(surf)
             # f_fit is a mean over each direction's pairs, in units of the target's diagonal
-            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n)
+            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n,
+                                            source_index=index)
             return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
 
         return match

@@ -217,9 +217,11 @@ def landmark_kept(P: np.ndarray, lm: Landmarks, trim: float, floor: float = 0.0)
 def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_F: np.ndarray | None,
                     T_scene: SurfaceIndex | None = None, hks_S: np.ndarray | None = None,
                     hks_T: np.ndarray | None = None, options: CorrespondenceOptions | None = None,
-                    iteration: int = 0) -> Correspondences:
+                    iteration: int = 0, source_index: SurfaceIndex | None = None) -> Correspondences:
     """Match the deformed source ``deformed_V (n_S, 3)`` (faces ``S_F``) and the target
-    (``T_V``, ``T_F``, its ``T_scene`` from ``target_index``) both ways; see the module doc."""
+    (``T_V``, ``T_F``, its ``T_scene`` from ``target_index``) both ways; see the module doc.
+    ``source_index``: the deformed source's index (``SurfaceIndex(deformed_V, S_F)``, or an
+    earlier one ``.moved(deformed_V)``), built here if not given."""
     opts = options or CorrespondenceOptions()
     P = np.asarray(deformed_V, float)
     T_V = np.asarray(T_V, float)
@@ -249,7 +251,7 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
 
     bwd = (ei, empty3, np.zeros((0, 3), np.int64), empty3, np.zeros(0))
     if opts.backward:
-        c = SurfaceIndex(P, S_F).query(T_V)
+        c = (source_index or SurfaceIndex(P, S_F)).query(T_V)
         nT = T_scene.vertex_normals  # T_scene indexes T (target_index): its normals, computed once
         if T_F is None or len(T_F) == 0:
             cos = np.abs(np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face]))

@@ -20,6 +20,7 @@ import numpy as np
 
 from bsi_icp import metrics as M
 from bsi_icp.mesh import folds, intersections
+from bsi_icp.mesh.closest import SurfaceIndex
 from bsi_icp.errors import MeshError
 
 
@@ -48,22 +49,9 @@ def same_connectivity(a: str | Path, b: str | Path) -> bool:
 
 
 def closest_distances(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Distance ``(k,)`` from each point of ``P (k,3)`` to the surface ``(V, F)``.
-
-    Exact point-to-triangle (open3d's raycasting scene, float32); without open3d, the
-    distance to the nearest vertex (an upper bound, close for dense meshes).
-    """
-    try:
-        import open3d as o3d
-    except ImportError:
-        from scipy.spatial import cKDTree
-
-        return cKDTree(V).query(P)[0]
-    # float32 inside open3d: shift to the surface's centre so large coordinates keep their digits
-    c = V.mean(axis=0)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor((V - c).astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor((P - c).astype(np.float32))).numpy().astype(np.float64)
+    """Distance ``(k,)`` from each point of ``P (k,3)`` to the surface ``(V, F)``: exact
+    point-to-triangle, in float64 (mesh.closest, the registration's own index)."""
+    return SurfaceIndex(np.asarray(V, float), np.asarray(F)).query(np.asarray(P, float)).dist
 
 
 def fit_rms(D: np.ndarray, F: np.ndarray, T: np.ndarray, G: np.ndarray) -> float:
