@@ -219,30 +219,40 @@ def test_the_fine_cage_runs_what_the_coarse_cage_leaves_of_the_budget(pair):
 
 
 def test_each_step_stops_at_step_gap(pair, monkeypatch):
-    """ICP steps on the structured interior point stop at the configured optimality gap: fewer
-    interior-point iterations, the same map to the ground truth's first digits, and every step
-    still certified; a backend that is not ours keeps its own settings."""
+    """ICP steps on the structured interior point stop at the configured optimality gap and a
+    dual residual of a hundredth of it (the primal residual at the solver's own tolerance):
+    fewer interior-point iterations, the same map to the ground truth's first digits, and every
+    step still certified; a backend that is not ours keeps its own settings."""
     from bsi_icp.registration.config import RegistrationConfig
     from bsi_icp.registration.estimation import BsiEstimation
     from bsi_icp.sv.solvers import ipm
 
-    assert BsiEstimation().solver(RegistrationConfig(solver="ipm", step_gap=0.02)).settings.opt_tol == 0.02
+    settings = BsiEstimation().solver(RegistrationConfig(solver="ipm", step_gap=0.02)).settings
+    assert settings.opt_tol == 0.02 and settings.dual_tol == pytest.approx(2e-4) and settings.tol == 1e-8
     assert BsiEstimation().solver(RegistrationConfig(solver="active", step_gap=0.02)).inner.settings.opt_tol == 0.02
     BsiEstimation().solver(RegistrationConfig(solver="clarabel", step_gap=0.02))   # not an ipm field: not passed
-    counts = []
+    from bsi_icp.registration import estimation
+
+    counts, primal, dual = [], [], []
     solve = ipm.IPMSolver.solve
 
     def counted(self, problem, warm=None):
         res = solve(self, problem, warm)
         counts[-1] += res.iterations
+        primal.append(res.info.residuals[0])
+        dual.append(res.info.residuals[1])
         return res
 
     monkeypatch.setattr(ipm.IPMSolver, "solve", counted)
     out = {}
-    for gap in (1e-9, 1e-2):
+    for gap, step_dual in ((1e-9, estimation.STEP_DUAL), (1e-2, 1e-6), (1e-2, estimation.STEP_DUAL)):
         counts.append(0)
-        out[gap] = register(*pair, dict(FAST, method="bsi", solver="ipm", step_gap=gap), ground_truth="same-connectivity")
-    assert counts[1] < counts[0]
+        monkeypatch.setattr(estimation, "STEP_DUAL", step_dual)   # 1e-6: the dual residual at the solver's 1e-8
+        out[gap, step_dual] = register(*pair, dict(FAST, method="bsi", solver="ipm", step_gap=gap),
+                                       ground_truth="same-connectivity")
+    assert counts[2] < counts[1] < counts[0]   # the gap binds, and at 1e-2 the dual residual too
+    assert max(primal) <= 1e-8 and max(dual) > 1e-8   # the primal residual stays where the bounds need it
     assert all(e.get("certified", True) for r in out.values() for e in r.history)
-    assert out[1e-2].metrics["gt_mean"] == pytest.approx(out[1e-9].metrics["gt_mean"], rel=0.02)
-    assert out[1e-2].metrics["scaled_isometric_max"] <= 1.3 * (1 + 1e-6) and out[1e-2].metrics["flipped"] == 0
+    fast, exact = out[1e-2, estimation.STEP_DUAL], out[1e-9, estimation.STEP_DUAL]
+    assert fast.metrics["gt_mean"] == pytest.approx(exact.metrics["gt_mean"], rel=0.02)
+    assert fast.metrics["scaled_isometric_max"] <= 1.3 * (1 + 1e-6) and fast.metrics["flipped"] == 0

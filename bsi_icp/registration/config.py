@@ -51,10 +51,11 @@ class RegistrationConfig(StrictModel):
                                            "diagonal off, so once they have faded closest points need more "
                                            "iterations to place the surface than a landmark file leaves them")
     rounds: int = Field(1, ge=1, description="Algorithm 2 rounds per ICP iteration")
-    step_gap: float = Field(1e-3, gt=0, lt=1, description="the relative optimality gap at which each step's "
-                            "interior point stops (solver ipm or active; the solvers' own default is 1e-7): the "
-                            "next iteration matches again, so a closer step moves the map little; feasibility "
-                            "is kept to the solver's own tolerance either way")
+    step_gap: float = Field(1e-2, gt=0, lt=1, description="the relative optimality gap at which each step's "
+                            "interior point stops, with its relative dual residual at step_gap/100 (solver ipm "
+                            "or active; the solvers' own defaults are 1e-7 and 1e-8): the next iteration "
+                            "matches again, so a closer step moves the map little; the primal residual, and so "
+                            "the bounds, keep the solver's own tolerance")
     tolerance: float = Field(3e-3, ge=0, description="the cage's iterations (the coarse cage's with cage_levels "
                              "2; the fine cage's end by fine_tolerance) stop once the schedule is complete "
                              "and for `patience` iterations the mean closest-point distance has come within this "

@@ -22,6 +22,8 @@ from .config import RegistrationConfig
 
 # the backends whose interior point takes ``step_gap`` as its opt_tol
 STEP_GAP_SOLVERS = ("ipm", "active", "active:ipm")
+# the dual residual a step's interior point stops at, relative to ``step_gap``
+STEP_DUAL = 1e-2
 
 
 @dataclass(frozen=True)
@@ -63,9 +65,11 @@ class BsiEstimation:
 
     def solver(self, cfg: RegistrationConfig):
         """The step backend: the configured one (it must handle the bounds), its interior point
-        stopped at ``cfg.step_gap`` where it is ours (ipm, active)."""
+        stopped at the relative gap ``cfg.step_gap`` and the relative dual residual
+        ``STEP_DUAL × step_gap`` where it is ours (ipm, active). The primal residual keeps the
+        solver's own tolerance, which the bounds' margin is sized for."""
         if cfg.solver in STEP_GAP_SOLVERS:
-            return get_solver(cfg.solver, opt_tol=cfg.step_gap)
+            return get_solver(cfg.solver, opt_tol=cfg.step_gap, dual_tol=STEP_DUAL * cfg.step_gap)
         return get_solver(cfg.solver)
 
     def schedule(self, cfg: RegistrationConfig, n: int) -> float:

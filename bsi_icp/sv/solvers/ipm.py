@@ -54,7 +54,9 @@ class IPMSettings:
     """Settings of :class:`IPMSolver`.
 
     Stopping: ``tol`` relative primal/dual residual and gap (objective scaled to order one,
-    relative to the warm iterate); ``opt_tol`` the gap relative to |f(x)| that also stops the
+    relative to the warm iterate); ``dual_tol`` the dual residual's own (None: ``tol``), which
+    a caller that needs a good step rather than the optimum loosens (the primal residual is
+    what ``margin`` is sized for); ``opt_tol`` the gap relative to |f(x)| that also stops the
     solve; ``fgap_max`` the most a gap ≤ ``tol`` relative to the objective in d may be relative
     to |f(x)|; ``max_iter``; ``cert_tol`` the relative residual the certificate allows.
     Bounds: ``margin`` relative tightening of the block bounds, so that the residual left at
@@ -77,6 +79,7 @@ class IPMSettings:
 
     tol: float = 1e-8
     opt_tol: float = 1e-7
+    dual_tol: float | None = None
     max_iter: int = 80
     margin: float = 1e-7
     step: float = 0.99
@@ -261,7 +264,7 @@ class IPMSolver:
                 state_out = record_state(groups, x_ref + d, Iterate(d, S, Y, s_in, y_in), mu, mag)
             if cfg.verbose:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
-            if pres <= cfg.tol and dres <= cfg.tol and (fgap <= cfg.opt_tol
+            if pres <= cfg.tol and dres <= (cfg.tol if cfg.dual_tol is None else cfg.dual_tol) and (fgap <= cfg.opt_tol
                                                         or (rgap <= cfg.tol and fgap <= cfg.fgap_max)):
                 status = "solved"
                 break
