@@ -92,3 +92,27 @@ def test_tooth_against_its_own_random_similarity():
     al = align(S.V, S.F, s * S.V @ R.T + t, S.F, "similarity")
     np.testing.assert_allclose(al.rotation, R, atol=1e-4)
     assert al.scale == pytest.approx(s, rel=1e-4)
+
+
+def test_batched_similarity_icp_is_each_start_run_alone_with_brute_force_neighbours():
+    """All starts at once give each start's own run; its nearest points (both directions, the
+    backward ones found through M⁻¹) are the brute-force nearest ones."""
+    from bsi_icp.registration import align as A
+
+    rng = np.random.default_rng(5)
+    X = rng.standard_normal((300, 3)) * [3.0, 1.0, 0.5]
+    R = closest_rotation(rng.standard_normal((1, 3, 3)))[0]
+    Y = 1.3 * X[rng.permutation(300)[:250]] @ R.T + [0.2, -0.1, 0.4] + 0.01 * rng.standard_normal((250, 3))
+    starts = np.stack([np.eye(4)] + [A._similarity(s, closest_rotation(rng.standard_normal((1, 3, 3)))[0],
+                                                   rng.standard_normal(3)) for s in (0.7, 1.0, 1.5)])
+    M, rms = A.similarity_icp_batch(X, Y, starts, iters=12)
+    for j in range(len(starts)):
+        Mj, rj = A.similarity_icp(X, Y, starts[j], iters=12)
+        np.testing.assert_allclose(M[j], Mj, atol=1e-12)
+        assert rms[j] == pytest.approx(rj, rel=1e-12)
+    Xm, d1, i1, d2, i2 = A._nearest_both(X, Y, starts, A.cKDTree(X), A.cKDTree(Y))
+    D = np.linalg.norm(Xm[:, :, None] - Y[None, None], axis=3)        # (h, n, m)
+    np.testing.assert_array_equal(i1, D.argmin(axis=2))
+    np.testing.assert_array_equal(i2, D.argmin(axis=1))
+    np.testing.assert_allclose(d1, D.min(axis=2), atol=1e-12)
+    np.testing.assert_allclose(d2, D.min(axis=1), atol=1e-12)

@@ -68,45 +68,91 @@ def _similarity(scale, R, t):
 def umeyama(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """Weighted least-squares similarity ``Y ≈ s R X + t`` (Umeyama 1991), det R = +1."""
     w = np.ones(len(X)) if w is None else np.asarray(w, float)
-    w = w / w.sum()
-    mx, my = w @ X, w @ Y
-    Xc, Yc = X - mx, Y - my
-    C = (Yc * w[:, None]).T @ Xc
+    s, R, t = umeyama_batch(np.asarray(X, float)[None], np.asarray(Y, float)[None], w[None])
+    return float(s[0]), R[0], t[0]
+
+
+def umeyama_batch(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`umeyama` of ``h`` point sets at once: ``X, Y (h, N, 3)``, weights ``w (h, N) ≥ 0``
+    (a 0 leaves the pair out); returns ``s (h,)``, ``R (h, 3, 3)``, ``t (h, 3)``."""
+    w = w / w.sum(axis=1, keepdims=True)
+    mx, my = np.einsum("hn,hnd->hd", w, X), np.einsum("hn,hnd->hd", w, Y)
+    Xc, Yc = X - mx[:, None], Y - my[:, None]
+    C = np.swapaxes(Yc * w[..., None], 1, 2) @ Xc      # Σ_n w_n (y_n − m_y)(x_n − m_x)ᵀ
     U, S, Vt = np.linalg.svd(C)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
-    R = U @ D @ Vt
-    var = float(w @ (Xc ** 2).sum(axis=1))
-    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
-    return s, R, my - s * R @ mx
+    D = np.ones((len(X), 3))
+    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    D[:, 2] = np.where(sign == 0, 1.0, sign)
+    R = U @ (D[..., None] * Vt)
+    var = np.einsum("hn,hn->h", w, (Xc ** 2).sum(axis=2))
+    s = np.where(var > 0, (S * D).sum(axis=1) / np.where(var > 0, var, 1.0), 1.0)
+    return s, R, my - s[:, None] * np.einsum("hij,hj->hi", R, mx)
 
 
 def similarity_icp(X: np.ndarray, Y: np.ndarray, M0: np.ndarray, iters: int = 40,
-                   trim: float = 2.5, tree_Y: cKDTree | None = None) -> tuple[np.ndarray, float]:
+                   trim: float = 2.5, tree_Y: cKDTree | None = None,
+                   tree_X: cKDTree | None = None) -> tuple[np.ndarray, float]:
     """Symmetric similarity ICP of point sets ``X`` into ``Y`` from ``M0 (4, 4)``:
     returns the matrix and the final symmetric RMS of nearest-point distances."""
+    M, rms = similarity_icp_batch(X, Y, M0[None], iters, trim, tree_Y, tree_X)
+    return M[0], float(rms[0])
+
+
+def similarity_icp_batch(X: np.ndarray, Y: np.ndarray, M0: np.ndarray, iters: int = 40, trim: float = 2.5,
+                         tree_Y: cKDTree | None = None, tree_X: cKDTree | None = None):
+    """:func:`similarity_icp` from ``h`` starts ``M0 (h, 4, 4)`` at once: ``(M (h, 4, 4), rms (h,))``.
+
+    Each iteration pairs every x with its nearest y and every y with its nearest x, drops the
+    pairs beyond ``trim`` times the median distance of their direction and fits the similarity
+    of the rest (:func:`umeyama_batch`); a start stops once its RMS changes by at most 1e-6
+    (relative). The nearest x of y under M is the nearest x of M⁻¹y (a similarity scales all
+    distances alike), so both directions query fixed trees, all starts in one query each."""
+    X, Y = np.asarray(X, float), np.asarray(Y, float)
     tree_Y = tree_Y or cKDTree(Y)
-    M = M0.copy()
-    prev = np.inf
-    rms = np.inf
+    tree_X = tree_X or cKDTree(X)
+    M = np.array(M0, float).reshape(-1, 4, 4)
+    going = np.ones(len(M), bool)
+    prev = np.full(len(M), np.inf)
+    n, m = len(X), len(Y)
     for _ in range(iters):
-        Xm = X @ M[:3, :3].T + M[:3, 3]
-        d1, i1 = tree_Y.query(Xm)
-        d2, i2 = cKDTree(Xm).query(Y)
-        rms = float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
-        k1 = d1 <= trim * np.median(d1) + 1e-300
-        k2 = d2 <= trim * np.median(d2) + 1e-300
-        src = np.concatenate([X[k1], X[i2[k2]]])
-        dst = np.concatenate([Y[i1[k1]], Y[k2]])
-        s, R, t = umeyama(src, dst)
-        M = _similarity(s, R, t)
-        if abs(prev - rms) <= 1e-6 * max(rms, 1e-300):
+        idx = np.flatnonzero(going)
+        if len(idx) == 0:
             break
-        prev = rms
-    Xm = X @ M[:3, :3].T + M[:3, 3]
-    d1, _ = tree_Y.query(Xm)
-    d2, _ = cKDTree(Xm).query(Y)
-    return M, float(np.sqrt(0.5 * (np.mean(d1 ** 2) + np.mean(d2 ** 2))))
+        Xm, d1, i1, d2, i2 = _nearest_both(X, Y, M[idx], tree_X, tree_Y)
+        rms = np.sqrt(0.5 * (np.mean(d1 ** 2, axis=1) + np.mean(d2 ** 2, axis=1)))
+        k1 = d1 <= trim * np.median(d1, axis=1, keepdims=True) + 1e-300
+        k2 = d2 <= trim * np.median(d2, axis=1, keepdims=True) + 1e-300
+        src = np.concatenate([np.broadcast_to(X, (len(idx), n, 3)), X[i2]], axis=1)
+        dst = np.concatenate([Y[i1], np.broadcast_to(Y, (len(idx), m, 3))], axis=1)
+        s, R, t = umeyama_batch(src, dst, np.concatenate([k1, k2], axis=1).astype(float))
+        M[idx] = _similarity_batch(s, R, t)
+        done = np.abs(prev[idx] - rms) <= 1e-6 * np.maximum(rms, 1e-300)
+        prev[idx] = rms
+        going[idx[done]] = False
+    _, d1, _, d2, _ = _nearest_both(X, Y, M, tree_X, tree_Y)
+    return M, np.sqrt(0.5 * (np.mean(d1 ** 2, axis=1) + np.mean(d2 ** 2, axis=1)))
+
+
+def _nearest_both(X, Y, M, tree_X, tree_Y):
+    """For similarities ``M (h, 4, 4)``: ``X`` mapped ``(h, n, 3)``, each mapped x's nearest y
+    (distance, index ``(h, n)``) and each y's nearest mapped x (``(h, m)``)."""
+    h, n, m = len(M), len(X), len(Y)
+    A, t = M[:, :3, :3], M[:, :3, 3]
+    Xm = X @ np.swapaxes(A, 1, 2) + t[:, None]
+    d1, i1 = tree_Y.query(Xm.reshape(-1, 3))
+    Yb = (Y[None] - t[:, None]) @ np.swapaxes(np.linalg.inv(A), 1, 2)   # M⁻¹ y
+    _, i2 = tree_X.query(Yb.reshape(-1, 3))
+    i2 = i2.reshape(h, m)
+    d2 = np.linalg.norm(np.take_along_axis(Xm, i2[..., None], axis=1) - Y[None], axis=2)
+    return Xm, d1.reshape(h, n), i1.reshape(h, n), d2, i2
+
+
+def _similarity_batch(s, R, t):
+    M = np.zeros((len(s), 4, 4))
+    M[:, :3, :3] = s[:, None, None] * R
+    M[:, :3, 3] = t
+    M[:, 3, 3] = 1.0
+    return M
 
 
 def _proper_signed_permutations() -> list[np.ndarray]:
@@ -141,20 +187,20 @@ def _similarity_init(X, Y, tree_Y, rank_iters=15, refine=3, within=np.inf):
     # a short ICP on a quarter of the points ranks the 24 hypotheses; the best (at most 3, within
     # ``within`` of the best ranking RMS) are refined
     Xq, Yq = X[::4], Y[::4]
-    tree_q = cKDTree(Yq)
-    ranked = []
+    starts = []
     for Q in _proper_signed_permutations():
         R = PY @ Q @ PX.T
         if np.linalg.det(R) < 0:  # PCA frames may be left-handed; keep rotations proper
             R = PY @ Q @ np.diag([1, 1, -1.0]) @ PX.T
-        ranked.append(similarity_icp(Xq, Yq, _similarity(s0, R, cY - s0 * R @ cX), iters=rank_iters, tree_Y=tree_q))
-    order = sorted(range(len(ranked)), key=lambda i: (ranked[i][1], i))
-    order = [i for i in order[:refine] if ranked[i][1] <= within * ranked[order[0]][1]]
+        starts.append(_similarity(s0, R, cY - s0 * R @ cX))
+    ranked_M, ranked_rms = similarity_icp_batch(Xq, Yq, np.stack(starts), iters=rank_iters, tree_Y=cKDTree(Yq))
+    order = sorted(range(len(starts)), key=lambda i: (ranked_rms[i], i))
+    order = [i for i in order[:refine] if ranked_rms[i] <= within * ranked_rms[order[0]]]
+    refined_M, refined_rms = similarity_icp_batch(X, Y, ranked_M[order], tree_Y=tree_Y)
     best = None
-    for i in order:
-        M, rms = similarity_icp(X, Y, ranked[i][0], tree_Y=tree_Y)
+    for M, rms in zip(refined_M, refined_rms):
         if best is None or rms < best[1] - 1e-12 * rms:
-            best = (M, rms)
+            best = (M, float(rms))
     return best
 
 
