@@ -11,7 +11,7 @@ import pytest
 import bsi_icp
 from bsi_icp.cli import main
 from bsi_icp.errors import InputError
-from bsi_icp.mesh.closest import closest_on_triangles
+from bsi_icp.mesh.closest import SurfaceIndex
 from bsi_icp.mesh.io import load_surface, save_surface
 from bsi_icp.mesh.shapes import demo_pair
 from bsi_icp.mesh.tetmesh import boundary_face_owners
@@ -107,8 +107,8 @@ def test_extrapolate_flags_exactly_the_points_outside(saved):
     # an outside point takes the affine map of its nearest tet
     F, owner = boundary_face_owners(CT)
     out = np.flatnonzero(truth)[:50]
-    dist = np.stack([np.linalg.norm(X[out] - closest_on_triangles(
-        X[out], *(np.broadcast_to(CV[F[f, k]], (len(out), 3)) for k in range(3)))[0], axis=1) for f in range(len(F))], 1)
+    one = np.array([[0, 1, 2]])
+    dist = np.stack([SurfaceIndex(CV[F[f]], one).query(X[out]).dist for f in range(len(F))], 1)
     nearest = dist.min(axis=1)
     used = np.array([dist[i, owner == got.tet[o]].min() for i, o in enumerate(out)])
     assert np.all(used <= nearest + 1e-6 * np.linalg.norm(hi - lo))
@@ -236,7 +236,6 @@ def test_per_vertex_maps_are_recomputed_from_the_written_files(saved):
     import meshio
 
     from bsi_icp import metrics
-    from bsi_icp.mesh.closest import SurfaceIndex
     from bsi_icp.mesh.embedding import locate
     from bsi_icp.mesh.tetmesh import TetMesh
 
@@ -247,8 +246,7 @@ def test_per_vertex_maps_are_recomputed_from_the_written_files(saved):
     for name in ("s_deformed_maps.ply", "s_deformed_maps.vtu"):
         m = meshio.read(out / name)
         np.testing.assert_array_equal(m.points, D)
-        # register measures against the target rounded to 2^-30 of the diagonal (unit-free frame),
-        # and open3d picks the closest face in float32: near a tie of two faces, either may win
+        # register measures against the target rounded to 2^-30 of the diagonal (unit-free frame)
         np.testing.assert_allclose(m.point_data["distance"], SurfaceIndex(T.V, T.F).query(D).dist,
                                    rtol=0, atol=2e-7 * np.linalg.norm(np.ptp(T.V, axis=0)))
         assert m.point_data["distance"].max() > 0
