@@ -236,6 +236,7 @@ class IPMSolver:
         qscale = max(1.0, np.abs(q[free]).max(initial=0.0))
         reg = 1e-13 * max(1.0, np.abs(P.diagonal()).max(initial=0.0))
         status, it, history, n_corr = "max_iter", 0, [], 0
+        dual_tol = cfg.tol if cfg.dual_tol is None else cfg.dual_tol
         state_out = None
         lu = None
         asm = NewtonAssembler(P, groups, Ain, N)
@@ -264,8 +265,8 @@ class IPMSolver:
                 state_out = record_state(groups, x_ref + d, Iterate(d, S, Y, s_in, y_in), mu, mag)
             if cfg.verbose:
                 print(f"ipm {it:3d} pobj {pobj:+.10e} pres {pres:.1e} dres {dres:.1e} gap {rgap:.1e} fgap {fgap:.1e}")
-            if pres <= cfg.tol and dres <= (cfg.tol if cfg.dual_tol is None else cfg.dual_tol) and (fgap <= cfg.opt_tol
-                                                        or (rgap <= cfg.tol and fgap <= cfg.fgap_max)):
+            if pres <= cfg.tol and dres <= dual_tol and (fgap <= cfg.opt_tol
+                                                         or (rgap <= cfg.tol and fgap <= cfg.fgap_max)):
                 status = "solved"
                 break
             if it > 25 and pres > 1e3 * cfg.tol and pres > 0.5 * history[-11][0]:
