@@ -3,7 +3,8 @@
 The kernels are reached through what runs call, not by name: a few rounds of each numba
 backend (``active``, ``ipm``, ``admm``) on every bound space, on a cage below and one above
 the backends' threading threshold (``IPMSolver.THREADS_MIN`` LMI blocks, where the parallel
-paths and the working-set restarts start), then a short registration of the demo pair with
+paths and the working-set restarts start), ``ipm`` with its centrality correctors forced on
+(large cages take them), then a short registration of the demo pair with
 bsi-ICP and the baseline and a short eqc deformation. numba writes each compiled signature to
 ``__pycache__`` beside its source (``cache=True``); later processes load it from there.
 What is left uncompiled (a kernel no workload reached) is listed at the end.
@@ -43,13 +44,15 @@ def _instance(tets: int, space: tuple[str, float]):
     return mesh, build(mesh, "aaap", Space(*space), handles=None, extra=fit)
 
 
-def solver_rounds(backend: str, tets: int, space=("bsi", 1.5), rounds: int = 2) -> None:
-    """Algorithm 2 rounds with ``backend`` (a cold round, then warm ones)."""
+def solver_rounds(backend: str, tets: int, space=("bsi", 1.5), rounds: int = 2, **options) -> None:
+    """Algorithm 2 rounds with ``backend`` (a cold round, then warm ones); ``options`` go to
+    ``get_solver``."""
     from .sv.algorithm import algorithm2
     from .sv.solvers import get_solver
 
     mesh, tmpl = _instance(tets, space)
-    algorithm2(tmpl.round, tmpl.initial_x(mesh.V), get_solver(backend), max_rounds=rounds, eps=0.0, ftol=-np.inf)
+    algorithm2(tmpl.round, tmpl.initial_x(mesh.V), get_solver(backend, **options), max_rounds=rounds, eps=0.0,
+               ftol=-np.inf)
 
 
 def registration() -> None:
@@ -81,6 +84,10 @@ def workloads() -> list[tuple[str, object]]:
         for space in SPACES:
             out.append((f"{backend} {space[0]} {SMALL_TETS} tets", lambda b=backend, s=space: solver_rounds(b, SMALL_TETS, s)))
         out.append((f"{backend} bsi {LARGE_TETS} tets", lambda b=backend: solver_rounds(b, LARGE_TETS)))
+    # the interior point's centrality correctors, which it takes on factors of 400 nonzeros per
+    # column and more (cages far larger than these): forced here on the small one
+    out.append((f"ipm bsi {SMALL_TETS} tets, with centrality correctors",
+                lambda: solver_rounds("ipm", SMALL_TETS, corr_fill=0.0)))
     out.append(("registration (demo pair, bsi and baseline)", registration))
     out.append(("deformation (eqc)", deformation))
     return out
