@@ -30,7 +30,7 @@ $(VENV)/.installed: pyproject.toml
 # numba compiles each kernel on its first call and caches it in __pycache__ beside the source;
 # compiling them here keeps the first registration or deformation from doing it
 $(VENV)/.kernels: $(VENV)/.installed $(KERNELS)
-	@echo "compiling the solver kernels once (numba, about 3 min on 2 cores; cached for every later run)"
+	@echo "compiling the solver kernels once (numba, about 4 min on 2 cores; cached for every later run)"
 	$(BIN)/python -m bsi_icp.warmup
 	@touch $@
 

@@ -85,8 +85,9 @@ def compiled() -> dict:
             if sum(d._cache_misses.values())}
 
 
-# Measured by `python -m bsi_icp.warmup` (every kernel from scratch) on the 2-core machine
-COLD_MINUTES = 3
+# Measured by `python -m bsi_icp.warmup` (every kernel from scratch) on the 2-core machine:
+# 231 s on a fresh clone at 7e0d16f
+COLD_MINUTES = 4
 
 _listening: list = []
 
