@@ -6,8 +6,9 @@ for each query point its closest point on the surface ``c = Σ_k β_k V[corners_
 triangle id, the barycentrics ``β (n, 3)`` (β ≥ 0, Σβ = 1) and the distance, all exact in
 float64. Because c is a fixed combination of three vertices, a closest point on a surface that
 moves with its vertices stays linear in them. ``moved(V)`` is the index of the same triangles
-at new vertex positions: the hierarchy is kept and only its boxes are recomputed, which costs
-a twentieth of a new one (the deformed source, matched again at every ICP iteration).
+at new vertex positions: the hierarchy is kept and only its boxes are recomputed (0.5–2 ms
+against 13–19 ms for a new one on the human source: the deformed source, matched again at
+every ICP iteration).
 ``within(P, r)`` says which points lie within r of the surface, visiting only the boxes
 nearer than r.
 
