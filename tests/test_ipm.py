@@ -209,7 +209,6 @@ def test_opt_tol_bounds_the_objective_relative_to_f():
     assert loose.certified and tight.certified
 
 
-
 def test_block_positions_point_at_each_pair_of_unknowns():
     """Every packed entry (c, e) of a block's local triangle points at (cols[c], cols[e]) in the
     lower CSC pattern, −1 above the diagonal; padded columns (a block's first repeated) too."""

@@ -59,10 +59,7 @@ class Alignment:
 
 
 def _similarity(scale, R, t):
-    M = np.eye(4)
-    M[:3, :3] = scale * R
-    M[:3, 3] = t
-    return M
+    return _similarity_batch(np.array([scale], float), np.asarray(R, float)[None], np.asarray(t, float)[None])[0]
 
 
 def umeyama(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -148,6 +145,7 @@ def _nearest_both(X, Y, M, tree_X, tree_Y):
 
 
 def _similarity_batch(s, R, t):
+    """``(h, 4, 4)`` matrices [s R | t] of ``s (h,)``, ``R (h, 3, 3)``, ``t (h, 3)``."""
     M = np.zeros((len(s), 4, 4))
     M[:, :3, :3] = s[:, None, None] * R
     M[:, :3, 3] = t
