@@ -188,13 +188,14 @@ def test_runs_far_worse_after_the_probe_stop_there():
     B = np.eye(4)
     B[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]     # upside down
     C = np.eye(4)
+    C[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]     # 90° about z: another basin than the identity's
     C[0, 3] = 0.1
     steps = {}
 
     def short_run(M):
         def advance(n):
             steps.setdefault(M[1, 1], []).append(n)
-            # the upside-down start: 3× the others at the probe; the shifted one ends best
+            # the upside-down start: 3× the others at the probe; the turned one ends best
             return (3.0 if M[1, 1] < 0 else 1.0) - (0.1 * n if M[0, 3] else 0.05 * n)
         return advance
 
@@ -202,11 +203,50 @@ def test_runs_far_worse_after_the_probe_stop_there():
              hypotheses.Hypothesis("matches", C)]
     r = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=2.0))
     assert r.best.name == "matches" and r.tried[1].iterations == 1 and r.tried[0].iterations == 4
-    assert steps[-1.0] == [1] and steps[1.0] == [1, 1, 4, 4]   # every probe first
+    assert steps[-1.0] == [1] and steps[1.0] == [1, 4] and steps[0.0] == [1, 4]   # every probe first
     assert r.margin == pytest.approx((1.0 - 0.2) / (1.0 - 0.4) - 1.0)
     # with a looser prune every run goes on, and the ranking is the same
     r2 = hypotheses.rank(cands, short_run, diag=1.0, settings=hypotheses.ShortRun(iterations=4, probe=1, prune=5.0))
     assert r2.best.name == "matches" and r2.tried[1].iterations == 4
+
+
+def _turned(degrees: float, shift: float = 0.0) -> np.ndarray:
+    a = np.radians(degrees)
+    M = np.eye(4)
+    M[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    M[0, 3] = shift
+    return M
+
+
+@pytest.mark.parametrize("degrees, both_go_on", [(10.0, False), (29.0, False), (31.0, True), (90.0, True)])
+def test_only_the_lowest_start_of_a_basin_goes_on_after_the_probe(degrees, both_go_on):
+    """Two fitted starts within 2× at the probe: nearer than ``basin`` (30°) in rotation, only the
+    lower one's run goes on (alone, so it stops there and is chosen), even where the other would
+    end lower; farther apart, both go on and the lower final score wins."""
+    steps = []
+
+    def short_run(M):
+        def advance(n):
+            steps.append((round(float(M[0, 3]), 3), n))
+            # the shifted start: higher at the probe, lower after 4 iterations
+            return 1.2 - 0.2 * n if M[0, 3] else 1.0 - 0.05 * n
+        return advance
+
+    cands = [hypotheses.Hypothesis("similarity", np.eye(4)), hypotheses.Hypothesis("matches", _turned(degrees, 0.1))]
+    settings = hypotheses.ShortRun(iterations=4, probe=1, prune=2.0)
+    r = hypotheses.rank(cands, short_run, diag=1.0, settings=settings)
+    if both_go_on:
+        assert r.best.name == "matches" and [h.iterations for h in r.tried] == [4, 4]
+        assert steps == [(0.0, 1), (0.1, 1), (0.0, 4), (0.1, 4)]
+    else:
+        assert r.best.name == "similarity" and [h.iterations for h in r.tried] == [1, 1]
+        assert steps == [(0.0, 1), (0.1, 1)] and r.margin == pytest.approx(1.0 / 0.95 - 1.0)
+    assert r.runner_up_angle == pytest.approx(degrees)
+    # the identity, fitted to nothing, is not stopped by the basin rule, nor does it stop another
+    steps.clear()
+    prior = [hypotheses.Hypothesis("identity", np.eye(4), prior=True), cands[1]]
+    r = hypotheses.rank(prior, short_run, diag=1.0, settings=settings)
+    assert r.best.name == "matches" and [h.iterations for h in r.tried] == [4, 4]
 
 
 def test_a_lone_survivor_of_the_probe_is_not_run_on():

@@ -248,13 +248,13 @@ def _rank_alignments(al, S, T, auto_lm, cfg: RegistrationConfig, matcher):
     """Rank the identity, ``al`` and (with automatic landmarks) the landmarks' rotation and
     translation at the scale √(area T / area S) by a short bounded run each
     (registration.hypotheses): 4 iterations, k ≤ 1.3, a cage of at most 1 000 enclosing tets
-    around S aligned by each; a run more than twice the best after one iteration, or left alone
-    after it, stops there."""
+    around S aligned by each; a run more than twice the best after one iteration, a fitted one
+    within 30° of a fitted one lower then, or one left alone after it, stops there."""
     from ..mesh import hks as hks_mod
     from . import hypotheses
     from .hypotheses import SHORT_RUN
 
-    cands = [hypotheses.Hypothesis("identity", np.eye(4)), hypotheses.Hypothesis(al.method, al.matrix)]
+    cands = [hypotheses.Hypothesis("identity", np.eye(4), prior=True), hypotheses.Hypothesis(al.method, al.matrix)]
     if auto_lm is not None:
         scale = float(np.sqrt(hks_mod.surface_area(T.V, T.F) / hks_mod.surface_area(S.V, S.F)))
         cands.append(hypotheses.Hypothesis("matches", hypotheses.matches_similarity(

@@ -7,18 +7,26 @@ cage, from S aligned by M_h, with the run's correspondences (and automatic landm
 residuals a wrong hypothesis cannot remove). The score is the fit energy at the end of that run
 (the same normalized f_fit as the loop's, landmarks included); the lowest wins. A run that
 scores above twice the best after its first iteration stops there (``ShortRun.prune``): an
-upside-down start scores about twenty times the right one on the camel gallop. When a single run
-is left, it stops there too: it is chosen whatever it scores later (the teeth pairs, where the
-identity scores 65-630 times the similarity fit at the probe).
+upside-down start scores about twenty times the right one on the camel gallop. Of the starts
+fitted to the data (the align method's, the matches'), one that started within
+``ShortRun.basin`` (30°) in rotation of a fitted one scoring lower at the probe stops there
+too: starts that near one another are one basin of the bounded ICP, whose runs end alike (the
+human test pair: gt 0.00511 from the similarity fit, 0.00514 from the matches', 6.9° apart).
+The identity (``Hypothesis.prior``) is not stopped so: the probe favours a fitted start, whose
+fit is to the very closest points or landmarks that dominate the first iteration's energy, and
+on camel gallop frames 01 → 03 and 06 → 01 the identity, 13 % and 46 % above the matches'
+start at the probe, ends below it after the short run. When a single run is left, it stops there too: it
+is chosen whatever it scores later (the teeth pairs, where the identity scores 65-630 times the
+similarity fit at the probe).
 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
 RANSAC against it), and ``matches``: the rotation and translation that best fit the automatic
 landmarks (trimmed least squares) at the scale √(area T / area S), which bending limbs keep.
-Only candidates within 2° in rotation, 1 % in scale and 0.5 % of the diagonal in translation
-count as one (run once, the first in candidate order standing for both): a similarity fit
-8.8° from the identity can end a registration markedly closer (the human test pair:
-gt 0.0072 from its similarity fit, 0.0118 from the identity, docs/registration.md).
+Candidates within 2° in rotation, 1 % in scale and 0.5 % of the diagonal in translation count
+as one start and are not even probed twice (the first in candidate order stands for both);
+the others each take the probe, since within one basin the probe still tells which start
+fits better.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ class ShortRun:
     cage_tets: int = 1000
     probe: int = 1        # every run's first iterations, after which the clearly worse stop
     prune: float = 2.0    # a run scoring above this many times the best at the probe stops there
+    basin: float = 30.0   # degrees: a fitted start this near a fitted one scoring lower at the probe stops there
 
 
 SHORT_RUN = ShortRun()
@@ -51,7 +60,8 @@ SHORT_RUN = ShortRun()
 class Hypothesis:
     """``name``, ``matrix (4, 4)`` [s R | t] source → rest-cage frame, ``score`` (the short run's
     fit energy after ``iterations``; NaN until run), ``probe_score`` (after the probe's
-    iterations) and ``same_as`` (the name of the candidate it duplicates)."""
+    iterations), ``same_as`` (the name of the candidate it duplicates) and ``prior`` (a start
+    not fitted to the data, the identity: exempt from the basin rule)."""
 
     name: str
     matrix: np.ndarray
@@ -59,6 +69,7 @@ class Hypothesis:
     same_as: str | None = None
     iterations: int = 0        # the iterations of its short run the score is after
     probe_score: float = float("nan")
+    prior: bool = False
 
 
 @dataclass
@@ -79,8 +90,9 @@ class Ranking:
 
     @property
     def ambiguous(self) -> bool:
-        """A runner-up within 10 % of the chosen score and more than 30° away from it."""
-        return self.margin < 0.1 and self.runner_up_angle is not None and self.runner_up_angle > 30.0
+        """A runner-up within 10 % of the chosen score and in another basin (more than
+        ``SHORT_RUN.basin``, 30°, away from it)."""
+        return self.margin < 0.1 and self.runner_up_angle is not None and self.runner_up_angle > SHORT_RUN.basin
 
     def summary(self) -> dict:
         """The JSON form written into metrics.json (``alignment_hypotheses``)."""
@@ -129,8 +141,9 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
     """Score each distinct candidate by its short run and choose the lowest score.
 
     Every run first takes ``settings.probe`` iterations; those scoring above ``settings.prune``
-    times the best then stop (their score is the probe's), the others go on to
-    ``settings.iterations`` unless only one is left.
+    times the best then stop (their score is the probe's), and so do the fitted ones (not
+    ``prior``) started within ``settings.basin`` degrees of a fitted one scoring lower; the others
+    go on to ``settings.iterations`` unless only one is left.
 
     Parameters
     ----------
@@ -157,7 +170,12 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
             h.iterations = cfg.probe
     if runs:
         best = min(out.tried[i].probe_score for i in runs)
-        going = [i for i in runs if out.tried[i].probe_score <= cfg.prune * best]
+        going = []
+        for i in sorted(runs, key=lambda i: (out.tried[i].probe_score, i)):   # the lowest fitted one of a basin goes on
+            h = out.tried[i]
+            if h.probe_score <= cfg.prune * best and (h.prior or all(
+                    out.tried[j].prior or _angle(h.matrix, out.tried[j].matrix) >= cfg.basin for j in going)):
+                going.append(i)
         # a lone survivor is chosen whatever its later score: its run stops at the probe too
         if len(going) > 1 and cfg.iterations > cfg.probe:
             for i in going:
