@@ -110,3 +110,42 @@ def test_register_gives_the_same_map_with_the_correspondences_forked_or_not(monk
         m["auto_correspondences"].pop("seconds")
     assert a.metrics["auto_correspondences"] == b.metrics["auto_correspondences"]
     np.testing.assert_array_equal(a.deformed_V, b.deformed_V)
+
+
+def _slow_prepare():
+    time.sleep(1.0)
+
+
+@forks
+def test_a_waiting_child_prepares_while_the_caller_computes_the_arguments():
+    """``waiting`` forks first; ``start`` hands over arguments larger than a pipe's buffer
+    without waiting for the child's ``prepare`` (a second here)."""
+    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    assert job.forked
+    a = np.ones(200_000)            # 1.6 MB, past the 64 KiB a pipe holds
+    t0 = time.perf_counter()
+    job.start(a, b=1)
+    assert time.perf_counter() - t0 < 0.5
+    pid, value = job.result()
+    assert pid != PARENT and value == 200_001.0
+    with pytest.raises(RuntimeError, match="given already"):
+        job.start(a)
+
+
+def test_a_waiting_call_runs_in_the_caller_where_it_cannot_fork(monkeypatch):
+    monkeypatch.setenv(background.ENV, "0")
+    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    with pytest.raises(RuntimeError, match="start"):
+        job.result()
+    job.start(np.ones(2))
+    assert not job.forked and job.result() == (PARENT, 2.0)
+
+
+@forks
+def test_close_ends_a_child_that_never_got_its_arguments():
+    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    pid = job._proc.pid
+    os.kill(pid, 0)
+    job.close()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)

@@ -65,6 +65,16 @@ class PointMap:
         return float(np.mean(self.confidence >= 0.5))
 
 
+def preload() -> None:
+    """Import what :func:`intrinsic_map` needs (pyFM, with scikit-learn and scipy.stats; open3d for
+    the decimation; potpourri3d): about a second, which a forked child spends before its
+    arguments arrive (registration.background)."""
+    import open3d  # noqa: F401
+    import potpourri3d  # noqa: F401
+    import pyFM.functional  # noqa: F401
+    import pyFM.mesh  # noqa: F401
+
+
 def orientation_kept(SV, SF, TV, TF, f) -> float:
     """Fraction of triangles (a, b, c) of S whose image (f(a), f(b), f(c)) on T has a normal
     along T's vertex normals there (triangles collapsed to fewer than three vertices skipped)."""

@@ -340,41 +340,47 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         cfg = cfg.model_copy(update={"seed": int(seed)})
     t_all = time.perf_counter()
     timings = {}
-    S = _surface(source, "source")
-    T = _surface(target, "target")
-    if S.is_point_cloud or len(S.F) == 0:
-        raise InputError(f"{S.path}: the source must be a triangle mesh (the target may be a point cloud)")
-    for X, role in ((S, "source"), (T, "target")):   # HKS needs a few eigenpairs of each Laplacian
-        if len(X.V) < 4:
-            raise MeshError(f"{X.path}: the {role} has {len(X.V)} vertices and {len(X.F)} faces (after repairs); "
-                            f"registration needs a surface of at least 4 vertices")
-    gt = _ground_truth(ground_truth, S, T)   # per file vertex of the source, in the input's units
-    S_in, T_in = S, T
-    c, d = _frame(_file_of(S).V, _file_of(T).V)
-    S, T = _normalized(S, c, d), _normalized(T, c, d)
-    s_file, t_file = _file_of(S), _file_of(T)
-    lm = None   # read before the work: a bad file is reported at once
-    if cfg.landmarks:   # the file's indices, of the source and target as stored
-        lm = _file_landmarks(corr_mod.load_landmarks(cfg.landmarks, len(s_file.V), _file_of(T_in).V),
-                             cfg.landmarks, S, s_file)
-        lm.target = _unit(lm.target, c, d)
-    if cfg.cage_file:
-        from ..mesh.io import load_tetmesh
-
-        cage_file = load_tetmesh(cfg.cage_file)
-
-    TF = T.F if len(T.F) else None
-    say = _stage_lines(progress)
-    pmap, pending = None, None
-    if cfg.auto_correspondences and lm is None and TF is not None:
+    pending = None
+    if cfg.auto_correspondences and not cfg.landmarks:
         from ..mesh import fmap
         from .background import Background
 
-        # forked before the stages below start any thread pool; none of them needs the map
-        pending = Background(fmap.intrinsic_map, S.V, S.F, T.V, TF, vertices=cfg.auto_vertices,
-                             anchors=cfg.auto_landmarks)
-        say("automatic correspondences (functional map" + (", in a second process)" if pending.forked else ")"))
+        # forked before the inputs are read and before any stage starts a thread pool (none of
+        # them needs the map): the child imports pyFM while this process reads the inputs
+        pending = Background.waiting(fmap.intrinsic_map, prepare=fmap.preload)
     try:
+        S = _surface(source, "source")
+        T = _surface(target, "target")
+        if S.is_point_cloud or len(S.F) == 0:
+            raise InputError(f"{S.path}: the source must be a triangle mesh (the target may be a point cloud)")
+        for X, role in ((S, "source"), (T, "target")):   # HKS needs a few eigenpairs of each Laplacian
+            if len(X.V) < 4:
+                raise MeshError(f"{X.path}: the {role} has {len(X.V)} vertices and {len(X.F)} faces (after repairs); "
+                                f"registration needs a surface of at least 4 vertices")
+        gt = _ground_truth(ground_truth, S, T)   # per file vertex of the source, in the input's units
+        S_in, T_in = S, T
+        c, d = _frame(_file_of(S).V, _file_of(T).V)
+        S, T = _normalized(S, c, d), _normalized(T, c, d)
+        s_file, t_file = _file_of(S), _file_of(T)
+        lm = None   # read before the work: a bad file is reported at once
+        if cfg.landmarks:   # the file's indices, of the source and target as stored
+            lm = _file_landmarks(corr_mod.load_landmarks(cfg.landmarks, len(s_file.V), _file_of(T_in).V),
+                                 cfg.landmarks, S, s_file)
+            lm.target = _unit(lm.target, c, d)
+        if cfg.cage_file:
+            from ..mesh.io import load_tetmesh
+
+            cage_file = load_tetmesh(cfg.cage_file)
+
+        TF = T.F if len(T.F) else None
+        say = _stage_lines(progress)
+        pmap = None
+        if pending is not None and TF is None:   # a point-cloud target: no map
+            pending.close()
+            pending = None
+        if pending is not None:
+            pending.start(S.V, S.F, T.V, TF, vertices=cfg.auto_vertices, anchors=cfg.auto_landmarks)
+            say("automatic correspondences (functional map" + (", in a second process)" if pending.forked else ")"))
         scene = corr_mod.target_index(T.V, TF)   # T's closest-point index, for the alignment's fit and the ICP
         t0 = time.perf_counter()
         # scale-normalized signatures (λA, Aφ²) do not change under the alignment's similarity;

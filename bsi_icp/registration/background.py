@@ -1,9 +1,10 @@
 """One call run by a forked child process while the caller goes on (two cores, one task each).
 
 ``register`` hands the automatic correspondences (:func:`bsi_icp.mesh.fmap.intrinsic_map`:
-importing pyFM, two spectra, the fit, ZoomOut and the geodesic test) to a child and builds
-the target's closest-point index, the HKS and the similarity alignment meanwhile, none of
-which needs the map. Threads would not overlap them (both sides hold the interpreter lock
+two spectra, the fit, ZoomOut and the geodesic test) to a child and builds the target's
+closest-point index, the HKS and the similarity alignment meanwhile, none of which needs the
+map. The child is forked before the inputs are read (:meth:`Background.waiting`), so that its
+import of pyFM (about a second: scikit-learn, scipy.stats) runs while the caller reads them. Threads would not overlap them (both sides hold the interpreter lock
 most of the time), and a fresh interpreter spends as long importing numpy, scipy, open3d and
 pyFM as the map itself takes, so the child is forked.
 
@@ -56,12 +57,24 @@ def enabled() -> bool:
             and free_cores() >= 2)
 
 
-def _child(conn, fn, args, kwargs) -> None:
+def _child(inbox, conn, fn, prepare) -> None:
+    import threading
+
     from threadpoolctl import threadpool_limits
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the caller handles Ctrl-C and ends this process
+    got: list = []
+    # the arguments are read while ``prepare`` runs, so that the caller's send never waits for it
+    reader = threading.Thread(target=lambda: got.append(_receive(inbox)), daemon=True)
+    reader.start()
     try:
         with threadpool_limits(limits=1):   # the inherited pools have no threads here (module docstring)
+            if prepare is not None:
+                prepare()
+            reader.join()
+            if not got or got[0] is None:   # the caller gave no arguments: nothing to do
+                return
+            args, kwargs = got[0]
             out = ("ok", fn(*args, **kwargs))
     except Exception as e:   # raised again in the caller
         out = ("error", e)
@@ -69,30 +82,72 @@ def _child(conn, fn, args, kwargs) -> None:
     conn.close()
 
 
+def _receive(inbox):
+    try:
+        return inbox.recv()
+    except (EOFError, OSError):
+        return None
+
+
 class Background:
     """``fn(*args, **kwargs)`` in a forked child (module docstring), or deferred to
-    :meth:`result` where :func:`enabled` is False; ``forked`` says which."""
+    :meth:`result` where :func:`enabled` is False; ``forked`` says which.
+
+    ``Background(fn, *args, **kwargs)`` forks and hands over the arguments at once;
+    ``Background.waiting(fn, prepare)`` forks before the arguments are known (the child runs
+    ``prepare()``, e.g. the imports ``fn`` needs, while the caller computes them), and
+    :meth:`start` hands them over."""
 
     def __init__(self, fn: Callable[..., Any], *args, timeout: float = 300.0, **kwargs):
-        self._call = (fn, args, kwargs)
+        self._fork(fn, None, timeout)
+        self.start(*args, **kwargs)
+
+    @classmethod
+    def waiting(cls, fn: Callable[..., Any], prepare: Callable[[], Any] | None = None,
+                timeout: float = 300.0) -> "Background":
+        """Fork now, with ``prepare()`` run in the child; :meth:`start` gives the arguments."""
+        job = cls.__new__(cls)
+        job._fork(fn, prepare, timeout)
+        return job
+
+    def _fork(self, fn, prepare, timeout: float) -> None:
+        self._fn, self._call = fn, None
         self._timeout = float(timeout)
-        self._proc = self._conn = None
+        self._proc = self._conn = self._outbox = None
         self._done: tuple | None = None   # (value,) once known
         self.forked = enabled()
         if not self.forked:
             return
         ctx = multiprocessing.get_context("fork")
         self._conn, send = ctx.Pipe(duplex=False)
+        inbox, self._outbox = ctx.Pipe(duplex=False)
         with warnings.catch_warnings():   # Python ≥ 3.12 warns on fork beside threads
             warnings.simplefilter("ignore", DeprecationWarning)
-            self._proc = ctx.Process(target=_child, args=(send, fn, args, kwargs), daemon=True)
+            self._proc = ctx.Process(target=_child, args=(inbox, send, fn, prepare), daemon=True)
             self._proc.start()
         send.close()
+        inbox.close()
+
+    def start(self, *args, **kwargs) -> None:
+        """Give the call its arguments (once)."""
+        if self._call is not None:
+            raise RuntimeError("Background.start: the arguments were given already")
+        self._call = (args, kwargs)
+        if self._outbox is not None:
+            try:
+                self._outbox.send((args, kwargs))
+            except (BrokenPipeError, OSError):   # the child has ended: result() says how
+                pass
+            finally:
+                self._outbox.close()
+                self._outbox = None
 
     def result(self) -> Any:
         """The value (waiting for the child), or the exception it raised, raised here."""
         if self._done is None:
-            fn, args, kwargs = self._call
+            if self._call is None:
+                raise RuntimeError("Background.result: start() was not called")
+            fn, (args, kwargs) = self._fn, self._call
             status, value, why = "retry", None, None
             if self._conn is not None:
                 try:
@@ -113,10 +168,12 @@ class Background:
         return self._done[0]
 
     def close(self) -> None:
-        """End the child if it still runs and release the pipe; safe to call twice."""
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        """End the child if it still runs and release the pipes; safe to call twice."""
+        for name in ("_outbox", "_conn"):
+            pipe = getattr(self, name)
+            if pipe is not None:
+                pipe.close()
+                setattr(self, name, None)
         if self._proc is not None:
             if self._proc.is_alive():
                 self._proc.kill()
