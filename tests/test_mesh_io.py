@@ -100,6 +100,23 @@ def test_repairs_are_reported_and_fix_defects(tmp_path):
     np.testing.assert_allclose(s.V, V[s.vertex_map])
 
 
+def test_defect_counts_match_a_direct_count():
+    """mesh_defects' row counts against np.unique on meshes with planted repeats: duplicate
+    vertices and faces, and edges in three or four faces."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        V = rng.integers(0, 3, size=(30, 3)).astype(float)   # a coarse lattice: coordinates repeat
+        F = rng.integers(0, 30, size=(60, 3))
+        F = np.vstack([F, F[rng.integers(0, 60, 5)][:, ::-1]])   # duplicate faces, reversed
+        d = mesh_defects(V, F)
+        ref = np.unique(F)
+        E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        assert d["duplicate_vertices"] == len(ref) - len(np.unique(V[ref], axis=0))
+        assert d["duplicate_faces"] == len(F) - len(np.unique(np.sort(F, axis=1), axis=0)) >= 1
+        assert d["non_manifold_edges"] == int((np.unique(E, axis=0, return_counts=True)[1] > 2).sum()) >= 1
+        assert d["unreferenced_vertices"] == 30 - len(ref)
+
+
 def test_non_manifold_edge_repaired(tmp_path):
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1.0]])
     F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])  # edge 0-1 in three faces
