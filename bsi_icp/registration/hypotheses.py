@@ -15,9 +15,9 @@ human test pair: gt 0.00511 from the similarity fit, 0.00514 from the matches', 
 The identity (``Hypothesis.prior``) is not stopped so: the probe favours a fitted start, whose
 fit is to the very closest points or landmarks that dominate the first iteration's energy, and
 on camel gallop frames 01 → 03 and 06 → 01 the identity, 13 % and 46 % above the matches'
-start at the probe, ends below it after the short run. When a single run is left, it stops there too: it
-is chosen whatever it scores later (the teeth pairs, where the identity scores 65-630 times the
-similarity fit at the probe).
+start at the probe, ends below it after the short run. When a single run is left, it stops
+there too: it is chosen whatever it scores later (the teeth pairs, where the identity scores
+65-630 times the similarity fit at the probe).
 
 Candidates: ``identity`` (scans already in one frame: sequences, one patient, one scanner), the
 configured ``align`` method's result (``similarity``: the best PCA frame; ``global``: FPFH +
