@@ -145,18 +145,19 @@ class Correspondences:
     stats: dict = field(default_factory=dict)
 
     def rows(self, W: sp.spmatrix) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
-        """``M (r, n_cage)``, targets ``(r, 3)``, weights ``(r,)`` with residuals M U − targets."""
+        """``M (r, n_cage)``, targets ``(r, 3)``, weights ``(r,)`` with residuals M U − targets.
+
+        M = P W, with P ``(r, n_S)`` the pairs' source points in the source's vertices: one 1 per
+        forward and landmark row, the three barycentrics per backward row."""
         W = sp.csr_matrix(W)
-        blocks = [W[self.fwd_src]]
-        if len(self.bwd_tgt):
-            B = sum(sp.diags(self.bwd_bary[:, k]) @ W[self.bwd_corners[:, k]] for k in range(3))
-        else:
-            B = sp.csr_matrix((0, W.shape[1]))
-        blocks += [B, W[self.lm_src]]
-        M = sp.vstack(blocks).tocsr()
+        nf, nb, nl = len(self.fwd_src), len(self.bwd_tgt), len(self.lm_src)
+        per_row = np.concatenate([np.ones(nf, np.int64), np.full(nb, 3, np.int64), np.ones(nl, np.int64)])
+        P = sp.csr_matrix((np.concatenate([np.ones(nf), np.reshape(self.bwd_bary, -1), np.ones(nl)]),
+                           np.concatenate([self.fwd_src, np.reshape(self.bwd_corners, -1), self.lm_src]).astype(np.int64),
+                           np.concatenate([[0], np.cumsum(per_row)])), shape=(nf + nb + nl, W.shape[0]))
         R = np.concatenate([self.fwd_pts, self.bwd_pts, self.lm_pts]).reshape(-1, 3)
         w = np.concatenate([self.fwd_w, self.bwd_w, self.lm_w])
-        return M, R, w
+        return (P @ W).tocsr(), R, w
 
     def quadratic(self, W: sp.spmatrix) -> Quadratic:
         """f_fit² as a Quadratic over U.ravel() (3 n_cage unknowns, row-major U)."""
