@@ -113,19 +113,19 @@ def test_register_gives_the_same_map_with_the_correspondences_forked_or_not(monk
 
 
 def _slow_prepare():
-    time.sleep(1.0)
+    time.sleep(2.0)
 
 
 @forks
 def test_a_waiting_child_prepares_while_the_caller_computes_the_arguments():
     """``waiting`` forks first; ``start`` hands over arguments larger than a pipe's buffer
-    without waiting for the child's ``prepare`` (a second here)."""
+    without waiting for the child's ``prepare`` (two seconds here)."""
     job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
     assert job.forked
     a = np.ones(200_000)            # 1.6 MB, past the 64 KiB a pipe holds
     t0 = time.perf_counter()
     job.start(a, b=1)
-    assert time.perf_counter() - t0 < 0.5
+    assert time.perf_counter() - t0 < 1.0
     pid, value = job.result()
     assert pid != PARENT and value == 200_001.0
     with pytest.raises(RuntimeError, match="given already"):

@@ -4,9 +4,10 @@
 two spectra, the fit, ZoomOut and the geodesic test) to a child and builds the target's
 closest-point index, the HKS and the similarity alignment meanwhile, none of which needs the
 map. The child is forked before the inputs are read (:meth:`Background.waiting`), so that its
-import of pyFM (about a second: scikit-learn, scipy.stats) runs while the caller reads them. Threads would not overlap them (both sides hold the interpreter lock
-most of the time), and a fresh interpreter spends as long importing numpy, scipy, open3d and
-pyFM as the map itself takes, so the child is forked.
+import of pyFM (about a second: scikit-learn, scipy.stats) runs while the caller reads them.
+Threads would not overlap the two sides (both hold the interpreter lock most of the time), and
+a fresh interpreter spends as long importing numpy, scipy, open3d and pyFM as the map itself
+takes, so the child is forked.
 
 A forked child inherits the caller's thread pools without their threads. The GNU OpenMP
 runtime that importing trimesh starts is one: the child's first parallel region

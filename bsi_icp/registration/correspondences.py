@@ -152,9 +152,9 @@ class Correspondences:
         W = sp.csr_matrix(W)
         nf, nb, nl = len(self.fwd_src), len(self.bwd_tgt), len(self.lm_src)
         per_row = np.concatenate([np.ones(nf, np.int64), np.full(nb, 3, np.int64), np.ones(nl, np.int64)])
-        P = sp.csr_matrix((np.concatenate([np.ones(nf), np.reshape(self.bwd_bary, -1), np.ones(nl)]),
-                           np.concatenate([self.fwd_src, np.reshape(self.bwd_corners, -1), self.lm_src]).astype(np.int64),
-                           np.concatenate([[0], np.cumsum(per_row)])), shape=(nf + nb + nl, W.shape[0]))
+        data = np.concatenate([np.ones(nf), np.reshape(self.bwd_bary, -1), np.ones(nl)])
+        cols = np.concatenate([self.fwd_src, np.reshape(self.bwd_corners, -1), self.lm_src]).astype(np.int64)
+        P = sp.csr_matrix((data, cols, np.concatenate([[0], np.cumsum(per_row)])), shape=(nf + nb + nl, W.shape[0]))
         R = np.concatenate([self.fwd_pts, self.bwd_pts, self.lm_pts]).reshape(-1, 3)
         w = np.concatenate([self.fwd_w, self.bwd_w, self.lm_w])
         return (P @ W).tocsr(), R, w

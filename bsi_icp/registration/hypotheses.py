@@ -83,6 +83,7 @@ class Ranking:
     chosen: int = 0
     margin: float = float("inf")
     runner_up_angle: float | None = None   # degrees between the chosen and the runner-up rotations
+    basin: float = SHORT_RUN.basin          # degrees: the ranking's basin, which ``ambiguous`` reads
 
     @property
     def best(self) -> Hypothesis:
@@ -91,8 +92,8 @@ class Ranking:
     @property
     def ambiguous(self) -> bool:
         """A runner-up within 10 % of the chosen score and in another basin (more than
-        ``SHORT_RUN.basin``, 30°, away from it)."""
-        return self.margin < 0.1 and self.runner_up_angle is not None and self.runner_up_angle > SHORT_RUN.basin
+        ``basin``, 30° by default, away from it)."""
+        return self.margin < 0.1 and self.runner_up_angle is not None and self.runner_up_angle > self.basin
 
     def summary(self) -> dict:
         """The JSON form written into metrics.json (``alignment_hypotheses``)."""
@@ -158,7 +159,7 @@ def rank(candidates: list[Hypothesis], short_run: Callable[[np.ndarray], Callabl
     Ranking
     """
     cfg = settings or SHORT_RUN
-    out = Ranking(tried=list(candidates))
+    out = Ranking(tried=list(candidates), basin=cfg.basin)
     runs = {}
     for i, h in enumerate(out.tried):
         dup = next((g for g in out.tried[:i] if g.same_as is None and _close(g.matrix, h.matrix, diag)), None)
