@@ -38,7 +38,7 @@ def _sleep_in_the_child(x):
 @forks
 def test_the_child_returns_the_value_the_caller_would_compute():
     a = np.arange(10.0)
-    job = Background(_pid_and_sum, a, b=2)
+    job = Background(_pid_and_sum).start(a, b=2)
     assert job.forked
     pid, value = job.result()
     assert pid != PARENT and value == 47.0
@@ -47,7 +47,7 @@ def test_the_child_returns_the_value_the_caller_would_compute():
 
 def test_disabled_by_the_environment_the_call_runs_in_the_caller(monkeypatch):
     monkeypatch.setenv(background.ENV, "0")
-    job = Background(_pid_and_sum, np.ones(3))
+    job = Background(_pid_and_sum).start(np.ones(3))
     assert not job.forked and job.result() == (PARENT, 3.0)
 
 
@@ -59,21 +59,21 @@ def test_one_free_thread_in_omp_num_threads_runs_it_in_the_caller(monkeypatch):
 @pytest.mark.parametrize("env", ["1", "0"])
 def test_an_exception_of_the_call_is_raised_in_the_caller(monkeypatch, env):
     monkeypatch.setenv(background.ENV, env)
-    job = Background(_raise_in_any_process, 7)
+    job = Background(_raise_in_any_process).start(7)
     with pytest.raises(ValueError, match="bad 7"):
         job.result()
 
 
 @forks
 def test_a_child_that_dies_is_replaced_by_the_call_here_with_a_warning():
-    job = Background(_die_in_the_child, 4)
+    job = Background(_die_in_the_child).start(4)
     with pytest.warns(RuntimeWarning, match="ended"):
         assert job.result() == 5
 
 
 @forks
 def test_a_child_that_does_not_answer_in_time_is_killed_and_the_call_runs_here():
-    job = Background(_sleep_in_the_child, 4, timeout=0.5)
+    job = Background(_sleep_in_the_child, timeout=0.5).start(4)
     pid = job._proc.pid
     with pytest.warns(RuntimeWarning, match="no answer"):
         assert job.result() == 8
@@ -83,7 +83,7 @@ def test_a_child_that_does_not_answer_in_time_is_killed_and_the_call_runs_here()
 
 @forks
 def test_close_ends_a_running_child():
-    job = Background(_sleep_in_the_child, 1)
+    job = Background(_sleep_in_the_child).start(1)
     pid = job._proc.pid
     os.kill(pid, 0)                 # running
     job.close()
@@ -118,9 +118,9 @@ def _slow_prepare():
 
 @forks
 def test_a_waiting_child_prepares_while_the_caller_computes_the_arguments():
-    """``waiting`` forks first; ``start`` hands over arguments larger than a pipe's buffer
+    """The job forks first; ``start`` hands over arguments larger than a pipe's buffer
     without waiting for the child's ``prepare`` (two seconds here)."""
-    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    job = Background(_pid_and_sum, prepare=_slow_prepare)
     assert job.forked
     a = np.ones(200_000)            # 1.6 MB, past the 64 KiB a pipe holds
     t0 = time.perf_counter()
@@ -134,7 +134,7 @@ def test_a_waiting_child_prepares_while_the_caller_computes_the_arguments():
 
 def test_a_waiting_call_runs_in_the_caller_where_it_cannot_fork(monkeypatch):
     monkeypatch.setenv(background.ENV, "0")
-    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    job = Background(_pid_and_sum, prepare=_slow_prepare)
     with pytest.raises(RuntimeError, match="start"):
         job.result()
     job.start(np.ones(2))
@@ -143,7 +143,7 @@ def test_a_waiting_call_runs_in_the_caller_where_it_cannot_fork(monkeypatch):
 
 @forks
 def test_close_ends_a_child_that_never_got_its_arguments():
-    job = Background.waiting(_pid_and_sum, prepare=_slow_prepare)
+    job = Background(_pid_and_sum, prepare=_slow_prepare)
     pid = job._proc.pid
     os.kill(pid, 0)
     job.close()

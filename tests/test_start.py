@@ -211,9 +211,10 @@ def test_runs_far_worse_after_the_probe_stop_there():
 
 
 def _turned(degrees: float, shift: float = 0.0) -> np.ndarray:
-    a = np.radians(degrees)
+    from scipy.spatial.transform import Rotation
+
     M = np.eye(4)
-    M[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    M[:3, :3] = Rotation.from_euler("z", degrees, degrees=True).as_matrix()
     M[0, 3] = shift
     return M
 

@@ -347,7 +347,7 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
 
         # forked before the inputs are read and before any stage starts a thread pool (none of
         # them needs the map): the child imports pyFM while this process reads the inputs
-        pending = Background.waiting(fmap.intrinsic_map, prepare=fmap.preload)
+        pending = Background(fmap.intrinsic_map, prepare=fmap.preload)
     try:
         S = _surface(source, "source")
         T = _surface(target, "target")

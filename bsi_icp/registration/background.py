@@ -3,8 +3,9 @@
 ``register`` hands the automatic correspondences (:func:`bsi_icp.mesh.fmap.intrinsic_map`:
 two spectra, the fit, ZoomOut and the geodesic test) to a child and builds the target's
 closest-point index, the HKS and the similarity alignment meanwhile, none of which needs the
-map. The child is forked before the inputs are read (:meth:`Background.waiting`), so that its
-import of pyFM (about a second: scikit-learn, scipy.stats) runs while the caller reads them.
+map. The child is forked before the inputs are read (:meth:`Background.start` gives them), so
+that its import of pyFM (about a second: scikit-learn, scipy.stats) runs while the caller reads
+them.
 Threads would not overlap the two sides (both hold the interpreter lock most of the time), and
 a fresh interpreter spends as long importing numpy, scipy, open3d and pyFM as the map itself
 takes, so the child is forked.
@@ -91,27 +92,12 @@ def _receive(inbox):
 
 
 class Background:
-    """``fn(*args, **kwargs)`` in a forked child (module docstring), or deferred to
-    :meth:`result` where :func:`enabled` is False; ``forked`` says which.
+    """``fn`` in a forked child (module docstring), or deferred to :meth:`result` where
+    :func:`enabled` is False; ``forked`` says which. The child is forked at once and runs
+    ``prepare()`` (e.g. the imports ``fn`` needs) while the caller computes the arguments;
+    :meth:`start` hands them over and :meth:`result` waits for the value."""
 
-    ``Background(fn, *args, **kwargs)`` forks and hands over the arguments at once;
-    ``Background.waiting(fn, prepare)`` forks before the arguments are known (the child runs
-    ``prepare()``, e.g. the imports ``fn`` needs, while the caller computes them), and
-    :meth:`start` hands them over."""
-
-    def __init__(self, fn: Callable[..., Any], *args, timeout: float = 300.0, **kwargs):
-        self._fork(fn, None, timeout)
-        self.start(*args, **kwargs)
-
-    @classmethod
-    def waiting(cls, fn: Callable[..., Any], prepare: Callable[[], Any] | None = None,
-                timeout: float = 300.0) -> "Background":
-        """Fork now, with ``prepare()`` run in the child; :meth:`start` gives the arguments."""
-        job = cls.__new__(cls)
-        job._fork(fn, prepare, timeout)
-        return job
-
-    def _fork(self, fn, prepare, timeout: float) -> None:
+    def __init__(self, fn: Callable[..., Any], prepare: Callable[[], Any] | None = None, timeout: float = 300.0):
         self._fn, self._call = fn, None
         self._timeout = float(timeout)
         self._proc = self._conn = self._outbox = None
@@ -129,8 +115,8 @@ class Background:
         send.close()
         inbox.close()
 
-    def start(self, *args, **kwargs) -> None:
-        """Give the call its arguments (once)."""
+    def start(self, *args, **kwargs) -> "Background":
+        """Give the call its arguments (once); returns this job."""
         if self._call is not None:
             raise RuntimeError("Background.start: the arguments were given already")
         self._call = (args, kwargs)
@@ -142,6 +128,7 @@ class Background:
             finally:
                 self._outbox.close()
                 self._outbox = None
+        return self
 
     def result(self) -> Any:
         """The value (waiting for the child), or the exception it raised, raised here."""
