@@ -248,6 +248,11 @@ def test_only_the_lowest_start_of_a_basin_goes_on_after_the_probe(degrees, both_
     prior = [hypotheses.Hypothesis("identity", np.eye(4), prior=True), cands[1]]
     r = hypotheses.rank(prior, short_run, diag=1.0, settings=settings)
     assert r.best.name == "matches" and [h.iterations for h in r.tried] == [4, 4]
+    # ... nor is it stopped where it scores higher at the probe than a fitted start beside it
+    prior = [hypotheses.Hypothesis("identity", _turned(0.0, 0.1), prior=True),
+             hypotheses.Hypothesis("matches", _turned(degrees))]
+    r = hypotheses.rank(prior, short_run, diag=1.0, settings=settings)
+    assert r.best.name == "identity" and [h.iterations for h in r.tried] == [4, 4]
 
 
 def test_a_lone_survivor_of_the_probe_is_not_run_on():
