@@ -9,6 +9,10 @@ best of ``--repeats``:
 
 - ``build``: the index of the target;
 - ``query``: the source's vertices against the target (the ICP's forward matching);
+- ``near``: points 0.2–0.3 % of the diagonal off the target (a converged ICP's matching);
+- ``warm``: the same points, each search started from the triangle matched by its position
+  0.1 % of the diagonal before (the ICP's next iteration; open3d has no such start, and
+  repeats ``near``);
 - ``moved``: the source's index at new vertex positions (ours refits the hierarchy, open3d
   builds a new scene) and the target's vertices against it (the backward matching);
 - ``within``: which cells of a 64³ grid over the target lie within 2 % of its diagonal (the
@@ -88,6 +92,15 @@ def bench(name, S, T, repeats):
     theirs["build"], ox = best(lambda: Open3dIndex(TV, TF), repeats)
     ours["query"], dq = best(lambda: ix.query(SV).dist, repeats)
     theirs["query"], oq = best(lambda: ox.query_fast(SV), repeats)
+    # a matched surface 0.2 % of the diagonal off the target, then moved by 0.1 %: a converged ICP iteration
+    near0 = TV + 0.002 * diag * np.sin(5 * TV[:, [2, 0, 1]] / diag)
+    near = near0 + 0.001 * diag * np.sin(11 * TV / diag)
+    last = ix.query(near0).face
+    ours["near"], dn = best(lambda: ix.query(near).dist, repeats)
+    theirs["near"], on = best(lambda: ox.query_fast(near), repeats)
+    ours["warm"], dw = best(lambda: ix.query(near, hint=last).dist, repeats)
+    theirs["warm"], ow = best(lambda: ox.query_fast(near), repeats)
+    assert np.array_equal(dw, dn)   # the hint changes the search, not its answer
     src = SurfaceIndex(SV, SF)
     ours["moved"], dm = best(lambda: src.moved(moved).query(TV).dist, repeats)
     theirs["moved"], om = best(lambda: Open3dIndex(moved, SF).query_fast(TV), repeats)
@@ -99,7 +112,7 @@ def bench(name, S, T, repeats):
     for k in ours:
         print(f"{k:8} {1e3 * ours[k]:9.2f} {1e3 * theirs[k]:10.2f} {theirs[k] / ours[k]:11.2f}x")
     print(f"largest |ours - open3d| / diag (open3d in float32): query {np.abs(dq - oq).max() / diag:.1e}, "
-          f"moved {np.abs(dm - om).max() / diag:.1e}; within: {int((wi != wo).sum())} of {len(G)} differ")
+          f"near {np.abs(dn - on).max() / diag:.1e}, moved {np.abs(dm - om).max() / diag:.1e}; within: {int((wi != wo).sum())} of {len(G)} differ")
 
 
 def main():

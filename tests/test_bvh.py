@@ -106,3 +106,29 @@ def test_degenerate_triangles_among_good_ones():
     F = np.concatenate([F, [[n - 3, n - 2, n - 1], [n - 1, n - 1, n - 1]]])   # a segment and a point
     P = np.random.default_rng(4).standard_normal((200, 3)) * 2.0
     np.testing.assert_allclose(SurfaceIndex(V, F).query(P).dist, _brute(P, V, F), atol=1e-13)
+
+
+def test_any_hint_gives_the_same_closest_points():
+    """A hint only starts the bound: the last match, a random triangle, the farthest one or
+    none give the same distances and points, with or without a radius."""
+    V, F = _surface()
+    rng = np.random.default_rng(5)
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    P = np.concatenate([V + 0.02 * diag * rng.standard_normal(V.shape), V.mean(0) + 0.6 * diag * rng.standard_normal((200, 3))])
+    index = SurfaceIndex(V, F)
+    cold = index.query(P)
+    far = np.argmax(np.linalg.norm(V[F].mean(axis=1)[None, :, :] - P[:50, None, :], axis=2), axis=1)
+    moved = P + 0.01 * diag * rng.standard_normal(P.shape)
+    hints = {"last": index.query(moved).face, "random": rng.integers(0, len(F), len(P)),
+             "far": np.resize(far, len(P)), "some none": np.where(rng.random(len(P)) < 0.5, -1, cold.face)}
+    for name, hint in hints.items():
+        c = index.query(P, hint=hint)
+        np.testing.assert_array_equal(c.dist, cold.dist, err_msg=name)
+        np.testing.assert_allclose(c.points, cold.points, atol=1e-12 * diag, err_msg=name)
+        np.testing.assert_allclose(np.einsum("nk,nkd->nd", c.bary, V[c.corners]), c.points, atol=1e-12 * diag)
+    r = np.quantile(cold.dist, 0.5)
+    face, _, _, dist = bvh.query(index._bvh, P, radius=r, hint=hints["far"])   # a hint beyond the radius
+    assert np.all((face == -1) == (cold.dist > r))
+    np.testing.assert_array_equal(dist[face >= 0], cold.dist[face >= 0])
+    with pytest.raises(ValueError):
+        index.query(P, hint=cold.face[:-1])

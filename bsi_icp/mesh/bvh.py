@@ -8,7 +8,10 @@ hierarchy (the boxes stay bounding, only looser). Each triangle's corners are co
 row, in the leaves' order, so a leaf reads contiguous memory.
 
 ``query(P)`` visits, for each point, the nodes whose box is nearer than the best triangle so
-far, the nearer child first; with ``radius``, only the boxes nearer than it. The closest point
+far: it walks down the nearer child and stacks the farther one with its box's distance, so a
+stacked box is skipped without being measured again. With ``radius``, only the boxes nearer
+than it; with ``hint``, a triangle per point (the one it matched at the last ICP iteration)
+whose distance is the bound from the start. The closest point
 of a triangle is Ericson's ("Real-Time Collision Detection", 5.1.5): the Voronoi region of
 p among the corners, edges and face; a degenerate triangle (no face region) falls back to
 its nearest clamped edge. Of equidistant triangles the one found first is kept.
@@ -21,7 +24,7 @@ open3d's ``RaycastingScene``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -34,7 +37,7 @@ class Hierarchy:
     """Nodes in depth-first order: ``lo, hi (k, 3)`` boxes, ``left, right (k,)`` children
     (−1 at a leaf), ``start, count (k,)`` the leaf's triangles ``order[start:start + count]``;
     ``corners (m, 9)``: triangle ``order[j]``'s three corners in row j (the leaves' triangles
-    side by side in memory)."""
+    side by side in memory); ``row (m,)``: the row of each triangle, the inverse of ``order``."""
 
     corners: np.ndarray
     lo: np.ndarray
@@ -44,6 +47,11 @@ class Hierarchy:
     start: np.ndarray
     count: np.ndarray
     order: np.ndarray
+    row: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.row = np.empty_like(self.order)
+        self.row[self.order] = np.arange(len(self.order))
 
 
 def build(V: np.ndarray, F: np.ndarray, leaf: int = LEAF) -> Hierarchy:
@@ -66,18 +74,27 @@ def refit(h: Hierarchy, V: np.ndarray, F: np.ndarray) -> Hierarchy:
     return out
 
 
-def query(h: Hierarchy, P: np.ndarray, radius: float | None = None):
+def query(h: Hierarchy, P: np.ndarray, radius: float | None = None, hint: np.ndarray | None = None):
     """Closest points of ``P (q, 3)`` on the triangles: ``(face (q,), bary (q, 3), points (q, 3),
     dist (q,))`` with points = Σ_k bary[:, k] V[F[face, k]]. ``radius``: only triangles within
-    it are looked for; a point with none has face −1, dist inf (and bary, points undefined)."""
+    it are looked for; a point with none has face −1, dist inf (and bary, points undefined).
+    ``hint (q,)``: a triangle per point (−1: none), whose distance starts the search's bound,
+    so a near one (the last match of a moving point) prunes most boxes. The result is the
+    same closest point whatever the hint; of equidistant triangles the hint is kept."""
     P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
     q = len(P)
+    rows = np.zeros(0, np.int64)
+    if hint is not None:
+        hint = np.asarray(hint, dtype=np.int64).reshape(-1)
+        if len(hint) != q:
+            raise ValueError(f"query: {len(hint)} hints for {q} points")
+        rows = np.where(hint >= 0, h.row[np.maximum(hint, 0)], -1)
     face = np.empty(q, np.int64)
     bary = np.empty((q, 3))
     pts = np.empty((q, 3))
     d2 = np.empty(q)
     bound = np.inf if radius is None else float(np.nextafter(float(radius) ** 2, np.inf))
-    args = (h.corners, h.lo, h.hi, h.left, h.right, h.start, h.count, h.order, P, bound, face, bary, pts, d2)
+    args = (h.corners, h.lo, h.hi, h.left, h.right, h.start, h.count, h.order, P, bound, face, bary, pts, d2, rows)
     _query(*args)
     return face, bary, pts, np.sqrt(d2)
 
@@ -230,37 +247,47 @@ def _triangle(X, j, p0, p1, p2, out):
 
 
 @njit(cache=True, inline="always")
-def _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, i, stack, tri, best):
+def _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, i, stack, sd, tri, best, hint):
     """The closest triangle of point i: depth first, the nearer child first, skipping the boxes
     no nearer than the best triangle so far (at first, than ``bound``, a squared distance)."""
     p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
     bd = bound
     bj = -1
+    if hint >= 0:   # a triangle's distance bounds the closest one's: the search prunes from it
+        _triangle(X, hint, p0, p1, p2, tri)
+        if tri[6] < bd:
+            bd, bj = tri[6], hint
+            for c in range(6):
+                best[c] = tri[c]
     top = 1
     stack[0] = 0
+    sd[0] = _box_d2(lo, hi, 0, p0, p1, p2)
     while top > 0:
         top -= 1
-        node = stack[top]
-        if _box_d2(lo, hi, node, p0, p1, p2) >= bd:
+        if sd[top] >= bd:
             continue
-        if left[node] < 0:
-            for j in range(start[node], start[node] + count[node]):
-                _triangle(X, j, p0, p1, p2, tri)
-                if tri[6] < bd:
-                    bd, bj = tri[6], j
-                    for c in range(6):
-                        best[c] = tri[c]
-        else:
+        node = stack[top]
+        while left[node] >= 0:   # down the nearer child, the farther one stacked with its distance
             a, b = left[node], right[node]
             da, db = _box_d2(lo, hi, a, p0, p1, p2), _box_d2(lo, hi, b, p0, p1, p2)
             if da > db:
                 a, b, da, db = b, a, db, da
-            if db < bd:   # the farther child below the nearer one on the stack
+            if db < bd:
                 stack[top] = b
+                sd[top] = db
                 top += 1
-            if da < bd:
-                stack[top] = a
-                top += 1
+            if da >= bd:
+                node = -1
+                break
+            node = a
+        if node < 0:
+            continue
+        for j in range(start[node], start[node] + count[node]):
+            _triangle(X, j, p0, p1, p2, tri)
+            if tri[6] < bd:
+                bd, bj = tri[6], j
+                for c in range(6):
+                    best[c] = tri[c]
     if bj < 0:   # nothing within the bound
         face[i] = -1
         d2[i] = np.inf
@@ -272,8 +299,10 @@ def _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts,
 
 
 @njit(cache=True)
-def _query(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2):
+def _query(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, hint):
     stack = np.empty(256, np.int64)
+    sd = np.empty(256)
     tri, best = np.empty(7), np.empty(6)
     for i in range(len(P)):
-        _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, i, stack, tri, best)
+        _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, i, stack, sd, tri, best,
+             hint[i] if len(hint) else -1)

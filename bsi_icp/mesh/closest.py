@@ -82,8 +82,10 @@ class SurfaceIndex:
         """Unit vertex normals of the indexed surface ``(n, 3)`` (computed once; see vertex_normals)."""
         return vertex_normals(self.V, None if self.is_point_cloud else self.F)
 
-    def query(self, P: np.ndarray) -> Closest:
-        """The closest surface point of each of ``P (q, 3)``."""
+    def query(self, P: np.ndarray, hint: np.ndarray | None = None) -> Closest:
+        """The closest surface point of each of ``P (q, 3)``. ``hint (q,)``: a triangle per
+        point (−1: none; ignored for a point cloud) whose distance bounds the search from the
+        start, e.g. the last match of a moving point: the same result, found sooner."""
         P = np.ascontiguousarray(P, dtype=float).reshape(-1, 3)
         if self.is_point_cloud:
             d, i = self._tree.query(P)
@@ -91,7 +93,7 @@ class SurfaceIndex:
             bary = np.zeros((len(P), 3))
             bary[:, 0] = 1.0
             return Closest(self.V[i], d, np.full(len(P), -1, np.int64), np.c_[i, i, i], bary)
-        face, bary, pts, dist = bvh.query(self._bvh, P)
+        face, bary, pts, dist = bvh.query(self._bvh, P, hint=hint)
         return Closest(pts, dist, face, self.F[face], bary)
 
     def within(self, P: np.ndarray, radius: float) -> np.ndarray:

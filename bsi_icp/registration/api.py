@@ -418,15 +418,15 @@ def register(source, target, config=None, ground_truth=None, seed: int | None = 
         landmark_trim_floor=AUTO_LANDMARK_FLOOR * diag, landmark_trim_from=schedule_end(cfg))
 
     def matcher(W):
-        index = None   # the deformed source's closest-point index: built once, then refitted
+        index = last = None   # the deformed source's closest-point index (built once, then refitted), the last match
 
         def match(surf: np.ndarray, n: int):
-            nonlocal index
+            nonlocal index, last
             index = SurfaceIndex(surf, S.F) if index is None else index.moved(surf)
             # f_fit is a mean over each direction's pairs, in units of the target's diagonal
-            corr = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n,
-                                            source_index=index)
-            return corr.quadratic(W) * (1.0 / diag ** 2), corr.stats, corr
+            last = corr_mod.correspondences(surf, S.F, T.V, TF, scene, hS, hT, opts, iteration=n,
+                                            source_index=index, previous=last)
+            return last.quadratic(W) * (1.0 / diag ** 2), last.stats, last
 
         return match
 
