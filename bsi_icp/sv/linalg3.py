@@ -1,6 +1,7 @@
 """Compiled kernels for 3×3 matrices (numba), shared by the core maths and the backends.
 
     eigh3              S = Q diag(λ) Qᵀ of a symmetric 3×3 S, λ ascending, Q orthogonal
+    eigvalsh3          the λ of eigh3 alone
     gram_eigh3         eigh3 of MᵀM: σ² ascending and the right singular vectors of M
     eigh3_batch        eigh3 over S (k, 3, 3)
     closest_rotation3  R = argmin_{R ∈ SO(3)} ‖A − R‖_F for A (k, 3, 3), from gram_eigh3
@@ -20,21 +21,10 @@ _JACOBI_SWEEPS = 12
 
 
 @njit(cache=True, fastmath=False)
-def eigh3(s00, s01, s02, s11, s12, s22, lam, Q, a):
-    """Eigen-decomposition of the symmetric matrix [[s00,s01,s02],[.,s11,s12],[.,.,s22]].
-
-    Writes eigenvalues ascending into ``lam (3,)`` and eigenvectors as columns of ``Q (3, 3)``;
-    ``a (3, 3)`` is scratch (no allocation inside the compiled loops).
-    Cyclic Jacobi: each rotation zeroes one off-diagonal entry; converges quadratically, and
-    the stopping test is relative to the diagonal so tiny off-diagonals of a nearly diagonal
-    matrix are still removed.
-    """
-    a[0, 0] = s00; a[0, 1] = s01; a[0, 2] = s02
-    a[1, 0] = s01; a[1, 1] = s11; a[1, 2] = s12
-    a[2, 0] = s02; a[2, 1] = s12; a[2, 2] = s22
-    for i in range(3):
-        for j in range(3):
-            Q[i, j] = 1.0 if i == j else 0.0
+def _jacobi3(a, Q, vectors):
+    """Cyclic Jacobi on the symmetric ``a (3, 3)`` in place, until its off-diagonal is
+    negligible against its diagonal; with ``vectors``, the rotations are accumulated into the
+    columns of ``Q`` (else ``Q`` is not touched)."""
     for _sweep in range(_JACOBI_SWEEPS):
         off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
         diag = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
@@ -63,11 +53,36 @@ def eigh3(s00, s01, s02, s11, s12, s22, lam, Q, a):
                     a[q, k] = s * apk + c * aqk
                 a[p, q] = 0.0
                 a[q, p] = 0.0
-                for k in range(3):
-                    qkp = Q[k, p]
-                    qkq = Q[k, q]
-                    Q[k, p] = c * qkp - s * qkq
-                    Q[k, q] = s * qkp + c * qkq
+                if vectors:
+                    for k in range(3):
+                        qkp = Q[k, p]
+                        qkq = Q[k, q]
+                        Q[k, p] = c * qkp - s * qkq
+                        Q[k, q] = s * qkp + c * qkq
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _fill3(s00, s01, s02, s11, s12, s22, a):
+    a[0, 0] = s00; a[0, 1] = s01; a[0, 2] = s02
+    a[1, 0] = s01; a[1, 1] = s11; a[1, 2] = s12
+    a[2, 0] = s02; a[2, 1] = s12; a[2, 2] = s22
+
+
+@njit(cache=True, fastmath=False)
+def eigh3(s00, s01, s02, s11, s12, s22, lam, Q, a):
+    """Eigen-decomposition of the symmetric matrix [[s00,s01,s02],[.,s11,s12],[.,.,s22]].
+
+    Writes eigenvalues ascending into ``lam (3,)`` and eigenvectors as columns of ``Q (3, 3)``;
+    ``a (3, 3)`` is scratch (no allocation inside the compiled loops).
+    Cyclic Jacobi: each rotation zeroes one off-diagonal entry; converges quadratically, and
+    the stopping test is relative to the diagonal so tiny off-diagonals of a nearly diagonal
+    matrix are still removed.
+    """
+    _fill3(s00, s01, s02, s11, s12, s22, a)
+    for i in range(3):
+        for j in range(3):
+            Q[i, j] = 1.0 if i == j else 0.0
+    _jacobi3(a, Q, True)
     for i in range(3):
         lam[i] = a[i, i]
     # sort ascending (3 elements: insertion sort with column swaps)
@@ -78,6 +93,23 @@ def eigh3(s00, s01, s02, s11, s12, s22, lam, Q, a):
             for k in range(3):
                 tq = Q[k, j]; Q[k, j] = Q[k, j - 1]; Q[k, j - 1] = tq
             j -= 1
+
+
+@njit(cache=True, fastmath=False)
+def eigvalsh3(s00, s01, s02, s11, s12, s22, lam, a):
+    """The eigenvalues alone of :func:`eigh3`, ascending in ``lam (3,)``: the same rotations,
+    so the same values to the bit, without accumulating the vectors (a sixth less time in
+    sv.measures' pass)."""
+    _fill3(s00, s01, s02, s11, s12, s22, a)
+    _jacobi3(a, a, False)
+    l0, l1, l2 = a[0, 0], a[1, 1], a[2, 2]
+    if l0 > l1:
+        l0, l1 = l1, l0
+    if l1 > l2:
+        l1, l2 = l2, l1
+    if l0 > l1:
+        l0, l1 = l1, l0
+    lam[0], lam[1], lam[2] = l0, l1, l2
 
 
 @njit(cache=True, fastmath=False)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .linalg3 import eigh3, gram_eigh3
+from .linalg3 import eigvalsh3
 
 
 @njit(cache=True)
@@ -25,11 +25,14 @@ def _measure(A, R, both, lo, svmax, svmin, lmin, det):
     # serial on purpose: a parallel version competes with the solver's OpenMP threads and made
     # whole registrations slower (docs/solver.md, "Designs measured and not used")
     lam = np.empty(3)
-    Q = np.empty((3, 3))
     a = np.empty((3, 3))
     g = np.empty((3, 3))
     for t in range(len(both)):      # σ² = eig(AᵀA), once per block with any bound
-        gram_eigh3(A[both[t]], lam, Q, a)
+        M = A[both[t]]
+        for r in range(3):   # AᵀA, upper triangle
+            for c in range(r, 3):
+                g[r, c] = M[0, r] * M[0, c] + M[1, r] * M[1, c] + M[2, r] * M[2, c]
+        eigvalsh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, a)
         svmax[t] = np.sqrt(max(lam[2], 0.0))
         svmin[t] = np.sqrt(max(lam[0], 0.0))
     for i in range(len(lo)):        # λmin(sym RᵀA) and det on the lower blocks
@@ -42,7 +45,7 @@ def _measure(A, R, both, lo, svmax, svmin, lmin, det):
                 for k in range(3):
                     v += Rj[k, r] * M[k, c] + Rj[k, c] * M[k, r]
                 g[r, c] = 0.5 * v
-        eigh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, Q, a)
+        eigvalsh3(g[0, 0], g[0, 1], g[0, 2], g[1, 1], g[1, 2], g[2, 2], lam, a)
         lmin[i] = lam[0]
         det[i] = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
                   - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
