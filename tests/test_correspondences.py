@@ -181,3 +181,23 @@ def test_point_cloud_target():
     c = correspondences(SV, SF, TV, None, target_index(TV, None))
     assert c.stats["forward_pairs"] > 0.9 * len(SV)
     np.testing.assert_array_equal(c.bwd_bary.shape, (c.stats["backward_pairs"], 3))
+
+
+@pytest.mark.parametrize("cloud", [False, True])
+def test_the_last_matching_as_hints_gives_the_same_pairs(cloud):
+    """``previous`` only starts the searches: the pairs, weights and distances of a moved
+    source are those of a matching without it (a point-cloud target has no faces to hint)."""
+    SV, SF = sphere(12)
+    TV, TF = sphere(16, scale=(1.6, 0.9, 0.8))
+    TF = None if cloud else TF
+    scene = target_index(TV, TF)
+    c0 = correspondences(SV, SF, TV, TF, scene)
+    assert (c0.fwd_face is None) == cloud and len(c0.bwd_face) == len(TV)
+    moved = SV * 1.05 + 0.01
+    cold = correspondences(moved, SF, TV, TF, scene)
+    warm = correspondences(moved, SF, TV, TF, scene, previous=c0)
+    for name in ("fwd_src", "fwd_pts", "fwd_w", "bwd_tgt", "bwd_pts", "bwd_w"):
+        np.testing.assert_array_equal(getattr(warm, name), getattr(cold, name), err_msg=name)
+    np.testing.assert_allclose(np.einsum("bk,bkd->bd", warm.bwd_bary, moved[warm.bwd_corners]),
+                               np.einsum("bk,bkd->bd", cold.bwd_bary, moved[cold.bwd_corners]), atol=1e-12)
+    assert warm.stats["mean_distance"] == cold.stats["mean_distance"]
