@@ -67,3 +67,18 @@ def test_bad_indices_and_nan_are_rejected():
     V2[3, 1] = np.nan
     with pytest.raises(MeshError, match="NaN"):
         TetMesh(V2, T)
+
+
+@pytest.mark.parametrize("offset", [0, 2 ** 21])   # packed keys, and the lexicographic sort past 2²¹
+def test_boundary_faces_are_the_faces_of_one_tet(offset):
+    from bsi_icp.mesh.tetmesh import boundary_face_owners
+
+    V, T = box(4, 3, 2)
+    T = np.random.default_rng(0).permutation(T) + offset
+    F, owner = boundary_face_owners(T)
+    faces = T[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3)
+    _, inv, counts = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True, return_counts=True)
+    once = counts[inv.ravel()] == 1
+    np.testing.assert_array_equal(F, faces[once])
+    np.testing.assert_array_equal(owner, np.repeat(np.arange(len(T)), 4)[once])
+    assert len(F) == 2 * (4 * 3 + 3 * 2 + 4 * 2) * 2
