@@ -75,6 +75,8 @@ class RegistrationConfig(StrictModel):
     delta: float = Field(0.1, gt=0)
     fold_repair: int = Field(4, ge=0, le=10, description="bsi: rounds after the loop that re-solve the last step "
                              "with the bound of the tets under new surface folds tightened toward 1 (0: off)")
+    fold_tightening: float = Field(0.5, gt=0, lt=1, description="bsi: round r of the fold repair bounds the "
+                                   "tets under folds by 1 + (k − 1)·fold_tightening^r (docs/guarantee.md)")
     # --- baseline: λ_r^(n) = λ_r^max / δ^n down to λ_r^min
     lambda_r_max: float = Field(0.1, gt=0)
     lambda_r_min: float = Field(5e-4, gt=0)

@@ -203,7 +203,7 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
 
     A fold is a crease of S made sharper (mesh.folds), which a bounded injective map may do.
     Round r = 1 … ``cfg.fold_repair`` tightens the bound of the tets T_f that hold a vertex of
-    a folded triangle or of its edge-neighbours to k_j = 1 + (k − 1)·0.75^r (kept once
+    a folded triangle or of its edge-neighbours to k_j = 1 + (k − 1)·c^r, c = ``cfg.fold_tightening`` (kept once
     tightened) and takes the step again from the current map with the current
     correspondences. As k_j → 1 those tets move by one similarity, which keeps every dihedral
     angle among them, so the folds in T_f go. The rounds are iterations of the history
@@ -228,7 +228,7 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
         tris = np.unique(np.concatenate([folded, b[np.isin(a, folded)], a[np.isin(b, folded)]]))
         tet, _ = embedding.locate(cage.V, cage.T, rest_surface[np.unique(counter.F[tris])])
         tet = np.unique(tet[tet >= 0])
-        k_tet[tet] = np.minimum(k_tet[tet], 1.0 + (state.k - 1.0) * 0.75 ** r)
+        k_tet[tet] = np.minimum(k_tet[tet], 1.0 + (state.k - 1.0) * cfg.fold_tightening ** r)
         n = len(state.history)
         t0 = time.perf_counter()
         fit, stats, raw = match(surf, n)
