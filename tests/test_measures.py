@@ -62,3 +62,25 @@ def test_extreme_singular_values_and_the_compiled_distortions_match_lapack():
     ok = sv[:, -1] > 1e-3   # away from the nearly singular blocks, where 1/σ3 amplifies the error
     for k in ("isometric", "scaled_isometric", "conformal"):
         assert np.allclose(fast[k][ok], exact[k][ok], rtol=1e-12, atol=0)
+
+
+def test_eigenvalues_alone_are_the_decomposition_s_to_the_bit():
+    """linalg3.eigvalsh3 takes eigh3's rotations without the vectors: the same λ, ascending,
+    also for repeated and nearly repeated eigenvalues (near-rotation Gram matrices)."""
+    from scipy.spatial.transform import Rotation
+
+    from bsi_icp.sv.linalg3 import eigh3, eigvalsh3
+
+    rng = np.random.default_rng(7)
+    R = Rotation.random(200, random_state=8).as_matrix()
+    S = np.concatenate([R @ np.diag([1.0, 1.0, 2.0]) @ R.transpose(0, 2, 1),                  # repeated
+                        R @ np.diag([1.0, 1.0 + 1e-9, 1.0 + 2e-9]) @ R.transpose(0, 2, 1),    # nearly all three
+                        (lambda A: A + A.transpose(0, 2, 1))(rng.standard_normal((200, 3, 3))),  # indefinite
+                        np.repeat(np.eye(3)[None], 3, axis=0)])
+    lam, lam2, Q, a = np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+    for s in S:
+        args = (s[0, 0], s[0, 1], s[0, 2], s[1, 1], s[1, 2], s[2, 2])
+        eigh3(*args, lam, Q, a)
+        eigvalsh3(*args, lam2, a)
+        np.testing.assert_array_equal(lam2, lam)
+        np.testing.assert_allclose(lam2, np.linalg.eigvalsh(s), rtol=0, atol=1e-13 * max(1.0, np.abs(s).max()))
