@@ -3,7 +3,7 @@
 import numpy as np
 import open3d as o3d
 
-from bsi_icp.mesh.closest import SurfaceIndex, vertex_normals
+from bsi_icp.mesh.closest import Closest, SurfaceIndex, vertex_normals
 
 
 def _brute(P, V, F):
@@ -98,3 +98,19 @@ def test_vertex_normals_point_outward_on_sphere():
     assert np.min(np.sum(N * V / 2.0, axis=1)) > 0.98
     Np = vertex_normals(V, None)
     assert np.min(np.abs(np.sum(Np * V / 2.0, axis=1))) > 0.95
+
+
+def test_interpolation_is_the_barycentric_sum_for_every_value_shape():
+    """Closest.interpolate: Σ_k bary_k values[corner_k] to the bit, for scalar, vector and
+    matrix values per vertex, and for integer values (the plain path)."""
+    rng = np.random.default_rng(3)
+    n_V = 50
+    bary = rng.random((40, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    c = Closest(np.zeros((40, 3)), np.zeros(40), np.zeros(40, np.int64), rng.integers(0, n_V, (40, 3)), bary)
+    for values in (rng.random(n_V), rng.random((n_V, 16)), rng.random((n_V, 3, 3)), rng.integers(0, 9, (n_V, 2))):
+        b = bary.reshape(bary.shape + (1,) * (values.ndim - 1))
+        ref = b[:, 0] * values[c.corners[:, 0]] + b[:, 1] * values[c.corners[:, 1]] + b[:, 2] * values[c.corners[:, 2]]
+        out = c.interpolate(values)
+        assert out.shape == ref.shape
+        np.testing.assert_array_equal(out, ref)
