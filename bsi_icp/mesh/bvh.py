@@ -249,7 +249,8 @@ def _triangle(X, j, p0, p1, p2, out):
 @njit(cache=True, inline="always")
 def _one(X, lo, hi, left, right, start, count, order, P, bound, face, bary, pts, d2, i, stack, sd, tri, best, hint):
     """The closest triangle of point i: depth first, the nearer child first, skipping the boxes
-    no nearer than the best triangle so far (at first, than ``bound``, a squared distance)."""
+    no nearer than the best triangle so far (at first, than ``bound``, a squared distance, or
+    than the triangle in row ``hint`` of ``X`` where it is ≥ 0)."""
     p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
     bd = bound
     bj = -1
