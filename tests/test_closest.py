@@ -3,7 +3,7 @@
 import numpy as np
 import open3d as o3d
 
-from bsi_icp.mesh.closest import Closest, SurfaceIndex, vertex_normals
+from bsi_icp.mesh.closest import Closest, SurfaceIndex, face_normals, mesh_normals, vertex_normals
 
 
 def _brute(P, V, F):
@@ -114,3 +114,11 @@ def test_interpolation_is_the_barycentric_sum_for_every_value_shape():
         out = c.interpolate(values)
         assert out.shape == ref.shape
         np.testing.assert_array_equal(out, ref)
+
+
+def test_mesh_normals_are_the_face_and_vertex_normals_to_the_bit():
+    V, F = _mesh()
+    V = V + 0.01 * np.random.default_rng(4).standard_normal(V.shape)
+    fn, vn = mesh_normals(V, F)
+    np.testing.assert_array_equal(fn, face_normals(V, F))
+    np.testing.assert_array_equal(vn, vertex_normals(V, F))

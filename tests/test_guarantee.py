@@ -67,6 +67,25 @@ def test_a_vertex_dragged_past_its_ring_folds_and_a_dimple_does_not():
     assert folds.surface_folds(V, V, F) == 0
 
 
+def test_one_measure_gives_the_folds_and_the_reversals_of_the_separate_tests():
+    """FoldCounter.measure (one cross product per triangle) against folds.new_folds and
+    metrics.triangle_flips, on maps that fold, turn and collapse triangles."""
+    from bsi_icp.metrics import triangle_flips
+
+    V, F = icosphere(3)
+    counter = folds.FoldCounter(V, F)
+    i = int(np.argmax(V[:, 2]))
+    j = int(F[(F == i).any(1)][0][F[(F == i).any(1)][0] != i][0])
+    drag = V.copy()
+    drag[i] = V[i] + 2.5 * (V[j] - V[i])
+    flat = V * np.array([1.0, 1.0, 0.0])   # collapsed: zero normals on the sides
+    for V1 in (V, V @ np.diag([1.0, -1.0, -1.0]).T, drag, flat):
+        new, rev = counter.measure(V1)
+        np.testing.assert_array_equal(new, folds.new_folds(V, V1, F))
+        np.testing.assert_array_equal(rev, triangle_flips(V, V1, F))
+    assert counter.measure(drag)[0].any() and counter.measure(V @ np.diag([1.0, -1.0, -1.0]).T)[1].any()
+
+
 def test_new_self_intersections():
     V, F = icosphere(2)
     assert intersections.self_intersections_new(V, V, F) == 0

@@ -124,10 +124,33 @@ class SurfaceIndex:
         return bvh.query(self._bvh, P, radius=radius)[3] <= radius
 
 
+def _cross(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])   # 2·area·normal
+
+
+def _unit_rows(N: np.ndarray) -> np.ndarray:
+    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+
+
+def _vertex_sums(A: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
+    # Σ over the faces at each vertex, corner 0, 1 then 2 in face order (np.add.at's order, so
+    # the same sums to the bit), by bincount, which is faster than np.add.at
+    idx = F.T.ravel()
+    return np.stack([np.bincount(idx, np.tile(A[:, d], 3), minlength=n) for d in range(3)], axis=1)
+
+
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unit face normals ``(m, 3)`` (right-hand rule on the face order; zero for degenerate)."""
-    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return _unit_rows(_cross(V, F))
+
+
+def mesh_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(face_normals (m, 3), vertex_normals (n, 3))`` of a mesh from one cross product per
+    face, the same as the two functions."""
+    V = np.asarray(V, dtype=float)
+    F = np.asarray(F, dtype=np.int64)
+    A = _cross(V, F)
+    return _unit_rows(A), _unit_rows(_vertex_sums(A, F, len(V)))
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray | None, k: int = 10) -> np.ndarray:
@@ -142,9 +165,4 @@ def vertex_normals(V: np.ndarray, F: np.ndarray | None, k: int = 10) -> np.ndarr
         N *= np.where(_dot(N, V - V.mean(axis=0)) < 0, -1.0, 1.0)[:, None]
         return N
     F = np.asarray(F, dtype=np.int64)
-    A = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # 2·area·normal
-    # Σ over the faces at each vertex, corner 0, 1 then 2 in face order (np.add.at's order, so
-    # the same sums to the bit), by bincount, which is faster than np.add.at
-    idx = F.T.ravel()
-    N = np.stack([np.bincount(idx, np.tile(A[:, d], 3), minlength=len(V)) for d in range(3)], axis=1)
-    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return _unit_rows(_vertex_sums(_cross(V, F), F, len(V)))

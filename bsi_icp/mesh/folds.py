@@ -35,23 +35,36 @@ def edge_neighbours(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def unit_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Unit normals ``(f, 3)`` (zero for a degenerate triangle)."""
-    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+def _cross_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(v1 − v0) × (v2 − v0) of each triangle, ``(f, 3)`` (twice its area times its normal)."""
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+
+
+def _unit(N: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(N, axis=1, keepdims=True)
     return np.where(n > 0, N / np.where(n > 0, n, 1.0), 0.0)
+
+
+def unit_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unit normals ``(f, 3)`` (zero for a degenerate triangle)."""
+    return _unit(_cross_normals(V, F))
+
+
+def _folded_normals(n: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Mask of the triangles folded among their edge-neighbours ``pairs``, given their unit
+    normals ``n (f, 3)``."""
+    a, b = pairs
+    idx = np.concatenate([a, b])
+    nb = np.concatenate([n[b], n[a]])
+    S = np.stack([np.bincount(idx, nb[:, j], minlength=len(n)) for j in range(3)], axis=1)
+    return np.einsum("ij,ij->i", n, S) <= 0
 
 
 def folded(V: np.ndarray, F: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Mask ``(f,)`` of the triangles folded on V (module docstring)."""
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
-    a, b = edge_neighbours(F) if pairs is None else pairs
-    n = unit_normals(V, F)
-    idx = np.concatenate([a, b])
-    nb = np.concatenate([n[b], n[a]])
-    S = np.stack([np.bincount(idx, nb[:, j], minlength=len(F)) for j in range(3)], axis=1)
-    return np.einsum("ij,ij->i", n, S) <= 0
+    return _folded_normals(unit_normals(V, F), edge_neighbours(F) if pairs is None else pairs)
 
 
 class FoldCounter:
@@ -61,7 +74,8 @@ class FoldCounter:
     def __init__(self, V0: np.ndarray, F: np.ndarray):
         self.F = np.asarray(F, dtype=np.int64)
         self.pairs = edge_neighbours(self.F)
-        self.rest = folded(V0, self.F, self.pairs)
+        self.rest_cross = _cross_normals(np.asarray(V0, dtype=float), self.F)
+        self.rest = _folded_normals(_unit(self.rest_cross), self.pairs)
 
     def new_folds(self, V1: np.ndarray) -> np.ndarray:
         """Mask ``(f,)`` of the triangles folded on V1 and not on V0."""
@@ -69,6 +83,12 @@ class FoldCounter:
 
     def count(self, V1: np.ndarray) -> int:
         return int(self.new_folds(V1).sum())
+
+    def measure(self, V1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(new folds (f,), normal reversals (f,))`` of V0 → V1 from one cross product per
+        triangle: :meth:`new_folds`, and n0 · n1 ≤ 0 as :func:`bsi_icp.metrics.triangle_flips`."""
+        N = _cross_normals(np.asarray(V1, dtype=float), self.F)
+        return _folded_normals(_unit(N), self.pairs) & ~self.rest, np.sum(self.rest_cross * N, axis=1) <= 0
 
 
 def new_folds(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import ConfigError, InputError, read_text
-from ..mesh.closest import SurfaceIndex, face_normals, vertex_normals
+from ..mesh.closest import SurfaceIndex, mesh_normals
 from ..mesh.pointfiles import data_lines
 from ..sv.step import Quadratic
 
@@ -236,7 +236,7 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
     T_V = np.asarray(T_V, float)
     T_scene = T_scene or target_index(T_V, T_F)
     use_hks = opts.hks_weights and hks_S is not None and hks_T is not None
-    nS = vertex_normals(P, S_F)
+    fS, nS = mesh_normals(P, S_F)   # the deformed source's face and vertex normals, from one cross product
     st = {}
     empty3 = np.zeros((0, 3))
     ei = np.zeros(0, np.int64)
@@ -266,9 +266,9 @@ def correspondences(deformed_V: np.ndarray, S_F: np.ndarray, T_V: np.ndarray, T_
         bwd_face = c.face
         nT = T_scene.vertex_normals  # T_scene indexes T (target_index): its normals, computed once
         if T_F is None or len(T_F) == 0:
-            cos = np.abs(np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face]))
+            cos = np.abs(np.einsum("ij,ij->i", nT, fS[c.face]))
         else:
-            cos = np.einsum("ij,ij->i", nT, face_normals(P, S_F)[c.face])
+            cos = np.einsum("ij,ij->i", nT, fS[c.face])
         keep, rd, ra = _keep(c.dist, cos, opts)
         w = hks_weights(hks_T, c.interpolate(hks_S)) if use_hks else np.ones(len(T_V))
         idx = np.flatnonzero(keep)

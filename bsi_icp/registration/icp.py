@@ -135,8 +135,9 @@ def _iteration(n, state: ICPState, cage, W, match, cfg, est: Estimation, solver,
     entry = _iteration_entry(n, est, new, cage, fit_value, stats, t2 - t0, res)
     if fold_counter is not None:
         deformed = W @ new.U
-        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, deformed, surface_faces).sum())
-        entry["surface_folds"] = fold_counter.count(deformed)
+        new_folds, reversed_ = fold_counter.measure(deformed)
+        entry["surface_normals_reversed"] = int(reversed_.sum())
+        entry["surface_folds"] = int(new_folds.sum())
     _commit(state, new, certificate, raw, entry, t1 - t0, t2 - t1, progress)
     # duals carry over: the cones change little between iterations
     return float(stats.get("mean_distance", fit_value)), res.solver_state
@@ -243,8 +244,8 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
                        lambda_r=stage.lambda_r, solver_state=res.solver_state)
         entry = _iteration_entry(n, est, new, cage, fit.value(new.U.ravel()), stats, t2 - t0, res)
         surf = W @ new.U
-        mask = counter.new_folds(surf)
-        entry["surface_normals_reversed"] = int(metrics.triangle_flips(rest_surface, surf, surface_faces).sum())
+        mask, reversed_ = counter.measure(surf)
+        entry["surface_normals_reversed"] = int(reversed_.sum())
         entry["surface_folds"] = int(mask.sum())
         entry["fold_repair"] = r
         entry["fold_repair_tets"] = int(np.isfinite(k_tet).sum())
