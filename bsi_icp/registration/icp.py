@@ -204,9 +204,9 @@ def repair_folds(cage: TetMesh, W: sp.csr_matrix, match: Callable[[np.ndarray, i
 
     A fold is a crease of S made sharper (mesh.folds), which a bounded injective map may do.
     Round r = 1 … ``cfg.fold_repair`` tightens the bound of the tets T_f that hold a vertex of
-    a folded triangle or of its edge-neighbours to k_j = 1 + (k − 1)·c^r, c = ``cfg.fold_tightening`` (kept once
-    tightened) and takes the step again from the current map with the current
-    correspondences. As k_j → 1 those tets move by one similarity, which keeps every dihedral
+    a folded triangle or of its edge-neighbours to k_j = 1 + (k − 1)·c^r with
+    c = ``cfg.fold_tightening`` (kept once tightened) and takes the step again from the current
+    map with the current correspondences. As k_j → 1 those tets move by one similarity, which keeps every dihedral
     angle among them, so the folds in T_f go. The rounds are iterations of the history
     (``"fold_repair": r``); the bound of every other tet is unchanged (docs/guarantee.md,
     "Fold repair", has the measurements).
