@@ -425,11 +425,11 @@ def zero_area_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 def repair_surface(surf: Surface) -> Surface:
     """Repair the defects ``mesh_defects`` finds (pymeshlab); unchanged when there are none."""
-    import pymeshlab as ml
-
     d = mesh_defects(surf.V, surf.F)
     if not any(d.values()):
         return surf
+    import pymeshlab as ml   # only for a mesh to repair: its import takes 0.15 s
+
     V, F, vmap = surf.V, surf.F, surf.vertex_map if surf.vertex_map is not None else np.arange(len(surf.V))
     repairs = []
     zero = zero_area_faces(V, F)
