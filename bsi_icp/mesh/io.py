@@ -35,6 +35,7 @@ import numpy as np
 from ..atomic import atomic_write as _atomic_write
 from ..errors import InputError, MeshError
 from ..metrics import triangle_areas
+from .rows import row_counts
 
 SURFACE_FORMATS = {".ply": "ply", ".obj": "obj", ".off": "off", ".stl": "stl", ".vtk": "vtk",
                    ".vtu": "vtu", ".xyz": "xyz"}
@@ -396,23 +397,13 @@ def mesh_defects(V: np.ndarray, F: np.ndarray) -> dict:
     out = {}
     ref = np.zeros(len(V), bool)
     ref[F.ravel()] = True
-    out["duplicate_vertices"] = int(ref.sum() - len(_row_counts(V[ref])))
-    out["duplicate_faces"] = int(len(F) - len(_row_counts(np.sort(F, axis=1))))
+    out["duplicate_vertices"] = int(ref.sum() - len(row_counts(V[ref])))
+    out["duplicate_faces"] = int(len(F) - len(row_counts(np.sort(F, axis=1))))
     out["zero_area_faces"] = int(zero_area_faces(V, F).sum())
     E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    out["non_manifold_edges"] = int((_row_counts(E) > 2).sum())
+    out["non_manifold_edges"] = int((row_counts(E) > 2).sum())
     out["unreferenced_vertices"] = int((~ref).sum())
     return out
-
-
-def _row_counts(X: np.ndarray) -> np.ndarray:
-    """How often each distinct row of ``X (n, d)`` occurs, in lexicographic order: ``(u,)``
-    (``np.unique(X, axis=0, return_counts=True)[1]`` by one lexsort, several times faster)."""
-    if len(X) == 0:
-        return np.zeros(0, np.int64)
-    Xs = X[np.lexsort(X.T[::-1])]
-    first = np.flatnonzero(np.r_[True, np.any(Xs[1:] != Xs[:-1], axis=1)])
-    return np.diff(np.r_[first, len(X)])
 
 
 def zero_area_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from ..errors import MeshError
 from ..sv.jacobians import edge_matrices, jacobian_operator, signed_volumes
+from .rows import single_rows
 
 
 @dataclass
@@ -114,29 +115,6 @@ def face_adjacency(T: np.ndarray) -> np.ndarray:
     return pairs[np.lexsort(pairs.T[::-1])]
 
 
-def _single_rows(K: np.ndarray) -> np.ndarray:
-    """``(r,)`` bool: the rows of the non-negative integer ``K (r, 3)`` that occur once. Rows of
-    indices below 2²¹ are packed into one int64 and sorted as such (a fifteenth of the time of
-    ``np.unique(axis=0)`` on a 16 000-tet cage's faces); others are sorted lexicographically."""
-    if len(K) == 0:
-        return np.zeros(0, bool)
-    if K.max() < 2 ** 21:
-        key = (K[:, 0] << 42) | (K[:, 1] << 21) | K[:, 2]
-        order = np.argsort(key, kind="stable")
-        ks = key[order]
-        same = ks[1:] == ks[:-1]
-    else:
-        order = np.lexsort(K.T[::-1])
-        ks = K[order]
-        same = np.all(ks[1:] == ks[:-1], axis=1)
-    repeated = np.zeros(len(K), bool)
-    repeated[1:] |= same
-    repeated[:-1] |= same
-    out = np.empty(len(K), bool)
-    out[order] = ~repeated
-    return out
-
-
 def boundary_face_owners(T: np.ndarray, V: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Faces of ``T (m, 4)`` that belong to one tet only: ``F (f, 3)`` and their tet ``owner (f,)``.
 
@@ -146,7 +124,7 @@ def boundary_face_owners(T: np.ndarray, V: np.ndarray | None = None) -> tuple[np
     T = np.asarray(T, dtype=np.int64)
     F, owner = _all_faces(T)
     opposite = T.reshape(-1)  # face i of a tet is opposite its local vertex i
-    once = _single_rows(np.sort(F, axis=1))
+    once = single_rows(np.sort(F, axis=1))
     F, owner, opposite = F[once], owner[once], opposite[once]
     if V is not None:
         V = np.asarray(V, dtype=float)
