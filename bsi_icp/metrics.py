@@ -189,9 +189,7 @@ def triangle_flips(V0: np.ndarray, V1: np.ndarray, F: np.ndarray) -> np.ndarray:
     ndarray of bool, shape (f,)
         True where the normal reversed.
     """
-    n0 = np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]])
-    n1 = np.cross(V1[F[:, 1]] - V1[F[:, 0]], V1[F[:, 2]] - V1[F[:, 0]])
-    return np.sum(n0 * n1, axis=1) <= 0
+    return np.sum(triangle_cross(V0, F) * triangle_cross(V1, F), axis=1) <= 0
 
 
 @_surface_map_doc
@@ -262,6 +260,24 @@ def ground_truth_error(deformed: np.ndarray, target: np.ndarray) -> dict[str, fl
             "gt_p95": float(np.percentile(d, 95)), "gt_max": float(d.max())}
 
 
+def triangle_cross(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(v1 − v0) × (v2 − v0) of each triangle, twice its area times its unit normal.
+
+    Parameters
+    ----------
+    V : ndarray, shape (n, 3)
+        Vertices.
+    F : ndarray, shape (f, 3)
+        Triangles.
+
+    Returns
+    -------
+    ndarray, shape (f, 3)
+        The cross products.
+    """
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+
+
 def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Triangle areas ½‖(v1 − v0) × (v2 − v0)‖.
 
@@ -277,4 +293,4 @@ def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     ndarray, shape (f,)
         The areas.
     """
-    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    return 0.5 * np.linalg.norm(triangle_cross(V, F), axis=1)

@@ -24,7 +24,7 @@ open3d's ``RaycastingScene``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -47,11 +47,12 @@ class Hierarchy:
     start: np.ndarray
     count: np.ndarray
     order: np.ndarray
-    row: np.ndarray = field(init=False)
+    row: np.ndarray | None = None   # computed from ``order`` when not given
 
     def __post_init__(self):
-        self.row = np.empty_like(self.order)
-        self.row[self.order] = np.arange(len(self.order))
+        if self.row is None:
+            self.row = np.empty_like(self.order)
+            self.row[self.order] = np.arange(len(self.order))
 
 
 def build(V: np.ndarray, F: np.ndarray, leaf: int = LEAF) -> Hierarchy:
@@ -68,7 +69,7 @@ def build(V: np.ndarray, F: np.ndarray, leaf: int = LEAF) -> Hierarchy:
 def refit(h: Hierarchy, V: np.ndarray, F: np.ndarray) -> Hierarchy:
     """The same tree with its corners and boxes recomputed for the moved vertices ``V (n, 3)``."""
     out = Hierarchy(np.empty_like(h.corners), np.empty_like(h.lo), np.empty_like(h.hi), h.left, h.right,
-                    h.start, h.count, h.order)
+                    h.start, h.count, h.order, h.row)
     _refit(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64),
            h.left, h.right, h.start, h.count, h.order, out.corners, out.lo, out.hi)
     return out

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
+from ..metrics import triangle_cross
 from . import bvh
 
 
@@ -124,10 +125,6 @@ class SurfaceIndex:
         return bvh.query(self._bvh, P, radius=radius)[3] <= radius
 
 
-def _cross(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])   # 2·area·normal
-
-
 def _unit_rows(N: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
@@ -141,7 +138,7 @@ def _vertex_sums(A: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
 
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unit face normals ``(m, 3)`` (right-hand rule on the face order; zero for degenerate)."""
-    return _unit_rows(_cross(V, F))
+    return _unit_rows(triangle_cross(V, F))
 
 
 def mesh_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +146,7 @@ def mesh_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     face, the same as the two functions."""
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
-    A = _cross(V, F)
+    A = triangle_cross(V, F)
     return _unit_rows(A), _unit_rows(_vertex_sums(A, F, len(V)))
 
 
@@ -165,4 +162,4 @@ def vertex_normals(V: np.ndarray, F: np.ndarray | None, k: int = 10) -> np.ndarr
         N *= np.where(_dot(N, V - V.mean(axis=0)) < 0, -1.0, 1.0)[:, None]
         return N
     F = np.asarray(F, dtype=np.int64)
-    return _unit_rows(_vertex_sums(_cross(V, F), F, len(V)))
+    return _unit_rows(_vertex_sums(triangle_cross(V, F), F, len(V)))

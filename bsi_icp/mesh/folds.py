@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..metrics import triangle_cross
+
 
 def edge_neighbours(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pairs ``(a, b)`` of triangles sharing an edge, each pair once, ``(p,)`` and ``(p,)``;
@@ -35,11 +37,6 @@ def edge_neighbours(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _cross_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(v1 − v0) × (v2 − v0) of each triangle, ``(f, 3)`` (twice its area times its normal)."""
-    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-
-
 def _unit(N: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(N, axis=1, keepdims=True)
     return np.where(n > 0, N / np.where(n > 0, n, 1.0), 0.0)
@@ -47,7 +44,7 @@ def _unit(N: np.ndarray) -> np.ndarray:
 
 def unit_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unit normals ``(f, 3)`` (zero for a degenerate triangle)."""
-    return _unit(_cross_normals(V, F))
+    return _unit(triangle_cross(V, F))
 
 
 def _folded_normals(n: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -74,7 +71,7 @@ class FoldCounter:
     def __init__(self, V0: np.ndarray, F: np.ndarray):
         self.F = np.asarray(F, dtype=np.int64)
         self.pairs = edge_neighbours(self.F)
-        self.rest_cross = _cross_normals(np.asarray(V0, dtype=float), self.F)
+        self.rest_cross = triangle_cross(np.asarray(V0, dtype=float), self.F)
         self.rest = _folded_normals(_unit(self.rest_cross), self.pairs)
 
     def new_folds(self, V1: np.ndarray) -> np.ndarray:
@@ -87,7 +84,7 @@ class FoldCounter:
     def measure(self, V1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(new folds (f,), normal reversals (f,))`` of V0 → V1 from one cross product per
         triangle: :meth:`new_folds`, and n0 · n1 ≤ 0 as :func:`bsi_icp.metrics.triangle_flips`."""
-        N = _cross_normals(np.asarray(V1, dtype=float), self.F)
+        N = triangle_cross(np.asarray(V1, dtype=float), self.F)
         return _folded_normals(_unit(N), self.pairs) & ~self.rest, np.sum(self.rest_cross * N, axis=1) <= 0
 
 
